@@ -59,7 +59,7 @@ class PreparedRun:
     dem_cell_m: float
     tasks: list
     profiles: dict  # task index -> FallLineProfile
-    skipped: list  # (line id, reason)
+    skipped: list  # (line id, reason); "feature #<n>" for a feature of the fall-line layer without an id value
     notes: list
     inputs: dict  # role -> path
 
@@ -91,11 +91,13 @@ def prepare(config: PipelineConfig) -> PreparedRun:
     :class:`~rockfrag_gis.errors.InputDataError`), each naming its config key
     and the file, layer, feature id or class concerned.
 
-    Fall lines that cannot be used (off the DEM, nodata, no source crossed) are
-    skipped with their reason in ``PreparedRun.skipped``, or are problems, as
-    ``run.on_bad_fall_line`` and ``fall_lines.on_no_source`` say. A land-cover
-    class missing from the substrate table is always a problem (it would give
-    the model no material). No usable fall line at all is a problem.
+    Fall lines that cannot be used (a bad geometry or id of their own in the
+    fall-line layer, off the DEM, nodata, no source crossed) are skipped with
+    their reason in ``PreparedRun.skipped``, or are problems, as
+    ``run.on_bad_fall_line`` and ``fall_lines.on_no_source`` say. Problems of
+    the fall-line layer itself (no CRS, unreadable, empty) are always problems.
+    A land-cover class missing from the substrate table is always a problem (it
+    would give the model no material). No usable fall line at all is a problem.
 
     Returns
     -------
@@ -116,6 +118,7 @@ def prepare(config: PipelineConfig) -> PreparedRun:
 
     inp = config.inputs
     notes: list[str] = []
+    skipped: list[tuple[Any, str]] = []  # (line id, reason): the reader's and those below, in that order
     pc = ProblemCollector()
 
     # ---- the readers: each one runs even when one before it failed
@@ -148,11 +151,16 @@ def prepare(config: PipelineConfig) -> PreparedRun:
             pc.skip("tracing the fall lines (needs the DEM and the sources)")
     else:
         lines_key = _key("inputs.fall_lines", inp.fall_lines)
+        # With run.on_bad_fall_line = "skip", a line whose own geometry or id is bad is left out by the
+        # reader (listed in rr.skipped) like a line that fails on the DEM below; "fail" refuses the layer.
         rr = pc.attempt("inputs.fall_lines", read_fall_lines, inp.fall_lines, inp.fall_lines_layer,
-                        target_crs=crs, id_field=inp.id_field)
+                        target_crs=crs, id_field=inp.id_field, on_bad_line=config.run.on_bad_fall_line)
         if rr is not None:
             lines = rr.gdf
             notes += list(rr.notes)
+            for line_id, why in rr.skipped:
+                skipped.append((line_id, why))
+                log.warning("fall line %r skipped: %s", line_id, why)
 
     if inp.land_cover is not None:
         lc_key = "inputs.land_cover"
@@ -183,7 +191,6 @@ def prepare(config: PipelineConfig) -> PreparedRun:
     # ---- every fall line on the DEM
     step = config.fall_lines.step_for(dem.cell_size_m) if dem is not None else None
     n_rel = config.fall_lines.release_points
-    skipped: list[tuple[Any, str]] = []
     built = []
     if dem is None or lines is None:
         pc.skip("the fall lines on the DEM (extent, nodata, land cover, source crossings, classes)")

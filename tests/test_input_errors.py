@@ -31,7 +31,7 @@ import pyproj
 import pytest
 import shapely
 from affine import Affine
-from shapely.geometry import LineString, Point, Polygon, box
+from shapely.geometry import LineString, MultiLineString, Point, Polygon, box
 
 import gis_fixtures as gf
 import rockfrag_gis as rf
@@ -310,6 +310,7 @@ def test_empty_source_layer(project):
 def test_wrong_geometry_types(project):
     project.write_sources([Point(X0 + 100, Y0 - 50)], id=[1])
     project.write_lines([SOURCE, LINES[1]], id=[1, 2])
+    project.set("run", on_bad_fall_line="fail")  # "skip" would leave the polygon "line" out
     err = input_problems(project.config())
     assert any(p.startswith("inputs.sources") and "feature id=1 is a Point" in p and "Polygon" in p
                for p in err.problems)
@@ -347,11 +348,115 @@ def test_fall_line_leaving_the_dem_fails_when_asked(project):
     one_input_problem(project.config(), "inputs.fall_lines", "fall line id=2", "leaves the DEM extent at chainage")
 
 
-def test_fall_line_with_one_distinct_vertex(project):
+# Fall lines the layer reader cannot use, each with the reason prepare() gives when it skips it.
+BAD_LINES = {
     # a "line" of two identical points: fewer than two vertices, zero length
-    project.write_lines([LINES[0], LineString([(X0 + 90, Y0 - 50), (X0 + 90, Y0 - 50)])], id=[1, 2])
-    one_input_problem(project.config(), "inputs.fall_lines", "feature id=2 has 1 distinct vertex(es)",
-                      "at least 2")
+    "one_vertex": (LineString([(X0 + 90, Y0 - 50), (X0 + 90, Y0 - 50)]),
+                   "feature id=2 has 1 distinct vertex(es); a fall line needs at least 2"),
+    "null": (None, "feature id=2 has no geometry (null or empty)"),
+    "polygon": (box(X0 + 80, Y0 - 60, X0 + 100, Y0 - 40), "feature id=2 is a Polygon; only LineString"),
+    "two_parts": (MultiLineString([[(X0 + 90, Y0 - 10), (X0 + 90, Y0 - 100)],
+                                   [(X0 + 90, Y0 - 200), (X0 + 90, Y0 - 390)]]),
+                  "feature id=2 is a MultiLineString of 2 parts"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_LINES))
+def test_bad_fall_line_geometry_is_skipped_and_the_others_run(project, case, caplog):
+    """run.on_bad_fall_line = "skip" (the default): one bad line in the layer does not refuse the layer."""
+    geom, reason = BAD_LINES[case]
+    project.write_lines([LINES[0], geom], id=[1, 2])
+    with caplog.at_level("WARNING", logger="rockfrag_gis.preparation"):
+        prepared = prepare(project.config())
+    assert [t.line_id for t in prepared.tasks] == [1]
+    ((line_id, why),) = prepared.skipped
+    assert line_id == 2 and reason in why
+    assert str(project.lines) in why and "'fall_lines'" in why  # the file and layer are named
+    assert any("fall line 2 skipped" in r.getMessage() and reason in r.getMessage() for r in caplog.records)
+    # line 1 is exactly what it is in a layer without the bad line: same seed, same profile
+    project.write_lines([LINES[0]], id=[1], name="clean.gpkg")
+    (clean,) = prepare(project.set("inputs", fall_lines=str(project.root / "clean.gpkg")).config()).tasks
+    (task,) = prepared.tasks
+    assert task.seed == clean.seed and np.array_equal(task.profile.x, clean.profile.x)
+    assert np.array_equal(task.profile.z, clean.profile.z)
+
+
+def test_bad_fall_line_geometry_fails_when_asked(project):
+    project.write_lines([LINES[0], BAD_LINES["one_vertex"][0], BAD_LINES["polygon"][0]], id=[1, 2, 3])
+    project.set("run", on_bad_fall_line="fail")
+    err = input_problems(project.config())
+    assert len(err.problems) == 2, err.problems  # every bad line at once
+    assert err.problems[0].startswith(f"inputs.fall_lines: {project.lines} (layer 'fall_lines'): ")
+    assert "feature id=2 has 1 distinct vertex(es)" in err.problems[0] and "at least 2" in err.problems[0]
+    assert "feature id=3 is a Polygon" in err.problems[1]
+
+
+def test_bad_fall_line_is_skipped_by_the_pipeline_and_the_good_one_simulated(project):
+    from rockfrag_gis.pipeline import run_pipeline
+
+    project.write_lines([BAD_LINES["one_vertex"][0], LINES[1]], id=[1, 2])
+    rep = run_pipeline(project.config(), out_path=project.root / "out")
+    assert rep.n_lines == 1
+    ((line_id, why),) = rep.skipped
+    assert line_id == 1 and "feature id=1 has 1 distinct vertex(es)" in why
+    profiles = gpd.read_file(rep.geopackage, layer="profiles")
+    assert profiles["line_id"].tolist() == ["2"] and profiles["n_runs"].tolist() == [6]
+    table = gpd.read_file(rep.geopackage, layer="run_metadata")
+    meta = dict(zip(table["key"], table["value"]))
+    assert meta["fall_lines_skipped"] == "1" and meta["fall_lines_simulated"] == "1"
+    assert meta["skipped_detail"].startswith("1: ") and "1 distinct vertex(es)" in meta["skipped_detail"]
+
+
+def test_fall_line_without_an_id_value_is_skipped_under_its_feature_number(project):
+    project.write_lines([LINES[0], LINES[1]], id=[None, 2.0])
+    prepared = prepare(project.config())
+    assert [t.line_id for t in prepared.tasks] == [2] and type(prepared.tasks[0].line_id) is int
+    assert prepared.skipped == [("feature #1", f"{project.lines} (layer 'fall_lines'): feature #1 (row 0) "
+                                               f"has no 'id' value")]
+    project.set("run", on_bad_fall_line="fail")
+    one_input_problem(project.config(), "inputs.fall_lines", "feature #1 (row 0) has no 'id' value")
+
+
+def test_fall_line_that_cannot_be_reprojected_is_skipped_or_fails(project):
+    tr = pyproj.Transformer.from_crs(gf.CRS, "EPSG:4326", always_xy=True)
+    to_4326 = lambda xy: np.column_stack(tr.transform(xy[:, 0], xy[:, 1]))  # noqa: E731
+    # 90 degrees east of the UTM 32N central meridian: no transverse Mercator coordinates (inf)
+    far = LineString([(99.0, 0.0), (99.0, 1.0)])
+    project.write_lines([shapely.transform(LINES[0], to_4326), far], crs="EPSG:4326", id=[1, 2])
+    prepared = prepare(project.config())
+    assert [t.line_id for t in prepared.tasks] == [1]
+    ((line_id, why),) = prepared.skipped
+    assert line_id == 2 and "feature id=2 cannot be reprojected from EPSG:4326 to EPSG:32632" in why
+    project.set("run", on_bad_fall_line="fail")
+    one_input_problem(project.config(), "inputs.fall_lines", "feature id=2 cannot be reprojected")
+
+
+def test_every_fall_line_bad_in_the_layer_is_refused_even_with_skip(project):
+    """Nothing left to run: the layer is refused with every line's problem, as with "fail"."""
+    project.write_lines([BAD_LINES["one_vertex"][0], BAD_LINES["polygon"][0]], id=[1, 2])
+    err = input_problems(project.config())
+    assert len(err.problems) == 2
+    assert "feature id=1 has 1 distinct vertex(es)" in err.problems[0]
+    assert "feature id=2 is a Polygon" in err.problems[1]
+
+
+def test_fall_line_layer_problem_refuses_the_layer_even_with_skip(project):
+    """A layer-level problem (here: no CRS) is never skipped; its bad lines are listed with it."""
+    project.write_lines([LINES[0], BAD_LINES["one_vertex"][0]], id=[1, 2], crs=None)
+    err = input_problems(project.config())
+    assert isinstance(err, CRSError)
+    lines_probs = [p for p in err.problems if p.startswith("inputs.fall_lines")]
+    assert len(lines_probs) == 2 and "has no CRS" in lines_probs[0]
+    assert "feature id=2 has 1 distinct vertex(es)" in lines_probs[1]
+
+
+def test_cli_check_lists_a_skipped_fall_line(project, capsys):
+    project.write_lines([LINES[0], BAD_LINES["one_vertex"][0]], id=[1, 2])
+    assert main(["check", str(project.toml()), "--out", str(project.root / "out")]) == 0
+    out = capsys.readouterr().out
+    (line,) = [ln for ln in out.splitlines() if ln.startswith("skipped: ")]
+    assert line.startswith("skipped: fall line id=2: ") and "feature id=2 has 1 distinct vertex(es)" in line
+    assert "OK: matrix: 1 fall line ready, 6 runs, 1 skipped (0 problems)" in out
 
 
 def test_fall_line_crossing_no_source_is_skipped_or_an_error(project):
@@ -372,9 +477,21 @@ def test_every_line_skipped_is_an_error_listing_each_reason(project):
                       "id=1: fall line id=1 crosses no source", "id=2: fall line id=2: starts outside the DEM")
 
 
-def test_duplicate_fall_line_ids(project):
+def test_duplicate_fall_line_ids_skip_every_line_sharing_the_id(project):
+    """Which of the features is line 4 is ambiguous, so none of them runs; each is named by its number."""
     project.write_lines(LINES + [LineString([(X0 + 100, Y0 - 10), (X0 + 100, Y0 - 390)])], id=[4, 4, 5])
-    one_input_problem(project.config(), "inputs.fall_lines", "id 4 is used by 2 features", "must be unique")
+    prepared = prepare(project.config())
+    assert [t.line_id for t in prepared.tasks] == [5]
+    assert [lid for lid, _ in prepared.skipped] == [4, 4]
+    for _, why in prepared.skipped:
+        assert "id 4 is used by 2 features (#1, #2)" in why and "must be unique" in why
+
+
+def test_duplicate_fall_line_ids_fail_when_asked(project):
+    project.write_lines(LINES + [LineString([(X0 + 100, Y0 - 10), (X0 + 100, Y0 - 390)])], id=[4, 4, 5])
+    project.set("run", on_bad_fall_line="fail")
+    one_input_problem(project.config(), "inputs.fall_lines", "id 4 is used by 2 features (#1, #2)",
+                      "must be unique")
 
 
 def test_layer_without_crs(project):
