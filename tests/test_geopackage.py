@@ -537,3 +537,70 @@ def test_written_as_geopackage_1_2(tmp_path, layers):
         assert con.execute("PRAGMA user_version").fetchone()[0] == 10200
     finally:
         con.close()
+
+
+# --------------------------------------------------------------------------- writing in pieces
+
+
+def _read_all(path):
+    return {name: pyogrio.read_dataframe(path, layer=name) for name, _ in pyogrio.list_layers(path)}
+
+
+def test_writer_in_pieces_equals_one_write(tmp_path, layers, style_map):
+    whole = write_geopackage(tmp_path / "whole.gpkg", layers, style_map, {"seed": 7})
+    with gpkg.GeoPackageWriter(tmp_path / "pieces.gpkg") as w:
+        for name, frame in layers.items():
+            for row in range(len(frame)):  # one row per piece: created by the first, appended after
+                w.add(name, frame.iloc[row:row + 1], style_map.get(name, ("", "", ""))[2])
+        assert w.layers == list(layers)
+        assert not (tmp_path / "pieces.gpkg").exists()  # nothing at the target before commit
+        pieces = w.commit(style_map, {"seed": 7})
+    a, b = _read_all(whole), _read_all(pieces)
+    assert list(a) == list(b) == [*layers, "run_metadata", "layer_styles"]
+    for name in [*layers, "run_metadata"]:  # layer_styles differs in its update_time
+        pd.testing.assert_frame_equal(a[name], b[name], check_exact=True, obj=name)
+    assert read_layer_styles(whole) == read_layer_styles(pieces)
+    with sqlite3.connect(pieces) as con:
+        desc = dict(con.execute("SELECT table_name, description FROM gpkg_contents"))
+    assert desc["envelopes"] == style_map["envelopes"][2]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pieces.gpkg", "whole.gpkg"]
+
+
+def test_writer_refuses_a_piece_with_other_columns_and_leaves_nothing(tmp_path, layers):
+    target = tmp_path / "run.gpkg"
+    target.write_bytes(b"previous")
+    w = gpkg.GeoPackageWriter(target, overwrite=True)
+    w.add("stops", layers["stops"].iloc[:2])
+    with pytest.raises(LayerSchemaError, match=r"layer 'stops': a later piece has the columns .*'mass_kg'"):
+        w.add("stops", layers["stops"].iloc[2:].drop(columns=["mass_kg"]))
+    with pytest.raises(OutputError, match="failed; nothing more can be written"):
+        w.add("stops", layers["stops"].iloc[2:])
+    assert [p.name for p in tmp_path.iterdir()] == ["run.gpkg"] and target.read_bytes() == b"previous"
+
+
+def test_writer_refuses_a_piece_in_another_crs(tmp_path, layers):
+    with gpkg.GeoPackageWriter(tmp_path / "run.gpkg") as w:
+        w.add("stops", layers["stops"].iloc[:2])
+        with pytest.raises(CRSError, match="layer 'stops' is in EPSG:4326 but layer 'stops' is in EPSG:26910"):
+            w.add("stops", layers["stops"].iloc[2:].to_crs(4326))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_writer_left_without_commit_removes_the_partial_file(tmp_path, layers):
+    with gpkg.GeoPackageWriter(tmp_path / "run.gpkg") as w:
+        w.add("stops", layers["stops"])
+        assert len(list(tmp_path.glob(".run.partial-*.gpkg"))) == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_disk_full_while_appending_is_output_error(tmp_path, layers, monkeypatch):
+    def full(path, name, frame):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(gpkg, "_append_rows", full)
+    w = gpkg.GeoPackageWriter(tmp_path / "run.gpkg")
+    w.add("stops", layers["stops"].iloc[:2])
+    with pytest.raises(OutputError, match="the disk is full") as info:
+        w.add("stops", layers["stops"].iloc[2:])
+    assert info.value.errno == errno.ENOSPC
+    assert list(tmp_path.iterdir()) == []

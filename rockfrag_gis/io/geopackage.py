@@ -1,11 +1,15 @@
 """Write one run's results as a single, styled GeoPackage (atomically).
 
-:func:`write_geopackage` writes every layer with pyogrio into a hidden
-temporary file next to the target, adds the QGIS ``layer_styles`` table with
-one default style per styled layer (sqlite3), flushes the file to disk and
-only then renames it onto the target with :func:`os.replace`. A crash, a full
-disk or an exception therefore never leaves a GeoPackage that looks complete
-at the final path: the path holds either the previous file or the new one.
+:class:`GeoPackageWriter` writes layers with pyogrio into a hidden temporary
+file next to the target, a piece at a time if need be (the first piece of a
+layer creates it, later pieces are appended), so a caller can stream layers
+of any size with bounded memory. :meth:`GeoPackageWriter.commit` adds the
+QGIS ``layer_styles`` table with one default style per styled layer
+(sqlite3), flushes the file to disk and only then renames it onto the target
+with :func:`os.replace`. A crash, a full disk or an exception therefore never
+leaves a GeoPackage that looks complete at the final path: the path holds
+either the previous file or the new one. :func:`write_geopackage` does all of
+that for layers held in memory.
 
 :func:`read_layer_styles` reads the default styles back with sqlite3 only, as
 an independent check of what QGIS will load.
@@ -13,6 +17,7 @@ an independent check of what QGIS will load.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
@@ -39,6 +44,7 @@ __all__ = [
     "GPKG_VERSION",
     "LayerSchemaError",
     "check_name",
+    "GeoPackageWriter",
     "write_geopackage",
     "read_layer_styles",
 ]
@@ -150,6 +156,72 @@ def _metadata_frame(metadata) -> pd.DataFrame:
     )
 
 
+def _layer_problems(name: Any, frame: Any, seen_tables: dict[str, str]) -> list[str]:
+    """What is wrong with the name, fields or geometry columns of one layer (``seen_tables`` is updated)."""
+    problems: list[str] = []
+    msg = check_name(name, f"layer {name!r}")
+    if msg:
+        problems.append(msg)
+    elif name.lower().startswith(_RESERVED_PREFIXES) or name.lower() == LAYER_STYLES_TABLE:
+        problems.append(f"layer {name!r}: the names {LAYER_STYLES_TABLE!r} and gpkg_*/rtree_*/sqlite_* are "
+                        f"reserved by GeoPackage/QGIS; choose another layer name")
+    elif name.lower() in seen_tables:
+        problems.append(f"layer {name!r}: clashes with layer {seen_tables[name.lower()]!r} "
+                        f"(GeoPackage table names are case-insensitive)")
+    if isinstance(name, str):
+        seen_tables.setdefault(name.lower(), name)
+    if not isinstance(frame, pd.DataFrame):
+        problems.append(f"layer {name!r}: expected a GeoDataFrame or DataFrame, got {type(frame).__name__}")
+        return problems
+    geom_col = frame.geometry.name if _spatial(frame) else None
+    seen_fields: dict[str, str] = {}
+    for col in frame.columns:
+        if col == geom_col:
+            continue
+        what = f"field {col!r} of layer {name!r}"
+        msg = check_name(col, what)
+        if msg:
+            problems.append(msg)
+            continue
+        if col.lower() in _RESERVED_FIELDS:
+            problems.append(f"{what}: {col!r} is reserved for the GeoPackage primary key/geometry column; "
+                            f"rename it (e.g. '{col.lower()}_id')")
+        elif col.lower() in seen_fields:
+            problems.append(f"{what}: clashes with field {seen_fields[col.lower()]!r} "
+                            f"(GeoPackage column names are case-insensitive)")
+        seen_fields.setdefault(col.lower(), col)
+    if geom_col is not None:
+        other_geoms = [c for c in frame.columns if c != geom_col and isinstance(frame[c], gpd.GeoSeries)]
+        if other_geoms:
+            problems.append(f"layer {name!r}: only one geometry column can be written, "
+                            f"drop or convert {other_geoms}")
+    return problems
+
+
+class _SharedCRS:
+    """The one CRS of every spatial layer of a GeoPackage, set by the first spatial layer seen."""
+
+    def __init__(self):
+        self.crs = None
+        self.layer = None
+
+    def check(self, name: str, frame) -> None:
+        if not _spatial(frame):
+            return
+        if frame.crs is None:
+            raise CRSError(f"layer {name!r} has no CRS; set one (GeoDataFrame.set_crs) before writing")
+        if self.crs is None:
+            self.crs, self.layer = frame.crs, name
+        elif frame.crs != self.crs:
+            raise CRSError(f"layer {name!r} is in {frame.crs.to_string()} but layer {self.layer!r} is in "
+                           f"{self.crs.to_string()}; all spatial layers of one GeoPackage must share the CRS")
+
+
+def _table(frame: pd.DataFrame) -> pd.DataFrame:
+    # A GeoDataFrame without an active geometry is just a table.
+    return frame if _spatial(frame) else pd.DataFrame(frame)
+
+
 def _prepare(layers, metadata) -> dict[str, pd.DataFrame]:
     """Check names, geometry and CRS of everything to write; return name -> frame in write order."""
     if not isinstance(layers, Mapping):
@@ -163,59 +235,18 @@ def _prepare(layers, metadata) -> dict[str, pd.DataFrame]:
             frames[METADATA_TABLE] = _metadata_frame(metadata)
     if not frames:
         raise LayerSchemaError("nothing to write: layers is empty and no metadata_table was given")
-
     seen_tables: dict[str, str] = {}
-    crs = crs_layer = None
+    crs = _SharedCRS()
     for name, frame in frames.items():
-        msg = check_name(name, f"layer {name!r}")
-        if msg:
-            problems.append(msg)
-        elif name.lower().startswith(_RESERVED_PREFIXES) or name.lower() == LAYER_STYLES_TABLE:
-            problems.append(f"layer {name!r}: the names {LAYER_STYLES_TABLE!r} and gpkg_*/rtree_*/sqlite_* are "
-                            f"reserved by GeoPackage/QGIS; choose another layer name")
-        elif name.lower() in seen_tables:
-            problems.append(f"layer {name!r}: clashes with layer {seen_tables[name.lower()]!r} "
-                            f"(GeoPackage table names are case-insensitive)")
-        if isinstance(name, str):
-            seen_tables.setdefault(name.lower(), name)
-        if not isinstance(frame, pd.DataFrame):
-            problems.append(f"layer {name!r}: expected a GeoDataFrame or DataFrame, got {type(frame).__name__}")
-            continue
-        geom_col = frame.geometry.name if _spatial(frame) else None
-        seen_fields: dict[str, str] = {}
-        for col in frame.columns:
-            if col == geom_col:
-                continue
-            what = f"field {col!r} of layer {name!r}"
-            msg = check_name(col, what)
-            if msg:
-                problems.append(msg)
-                continue
-            if col.lower() in _RESERVED_FIELDS:
-                problems.append(f"{what}: {col!r} is reserved for the GeoPackage primary key/geometry column; "
-                                f"rename it (e.g. '{col.lower()}_id')")
-            elif col.lower() in seen_fields:
-                problems.append(f"{what}: clashes with field {seen_fields[col.lower()]!r} "
-                                f"(GeoPackage column names are case-insensitive)")
-            seen_fields.setdefault(col.lower(), col)
-        if geom_col is not None:
-            other_geoms = [c for c in frame.columns if c != geom_col and isinstance(frame[c], gpd.GeoSeries)]
-            if other_geoms:
-                problems.append(f"layer {name!r}: only one geometry column can be written, "
-                                f"drop or convert {other_geoms}")
-            if frame.crs is None:
-                raise CRSError(f"layer {name!r} has no CRS; set one (GeoDataFrame.set_crs) before writing")
-            if crs is None:
-                crs, crs_layer = frame.crs, name
-            elif frame.crs != crs:
-                raise CRSError(f"layer {name!r} is in {frame.crs.to_string()} but layer {crs_layer!r} is in "
-                               f"{crs.to_string()}; all spatial layers of one GeoPackage must share the CRS")
+        found = _layer_problems(name, frame, seen_tables)
+        problems.extend(found)
+        if isinstance(frame, pd.DataFrame):
+            crs.check(name, frame)
     if problems:
         raise LayerSchemaError(
             f"cannot write the GeoPackage, {len(problems)} problem(s): " + "; ".join(problems), problems
         )
-    # A GeoDataFrame without an active geometry is just a table.
-    return {n: (f if _spatial(f) else pd.DataFrame(f)) for n, f in frames.items()}
+    return {n: _table(f) for n, f in frames.items()}
 
 
 def _prepare_styles(styles, frames) -> dict[str, tuple[str, str, str]]:
@@ -246,7 +277,7 @@ def _prepare_styles(styles, frames) -> dict[str, tuple[str, str, str]]:
 
 
 def _write_layer(path: Path, name: str, frame: pd.DataFrame, description: str) -> None:
-    """Write one layer into the (temporary) GeoPackage at ``path``, adding to its other layers."""
+    """Create one layer in the (temporary) GeoPackage at ``path`` with ``frame``'s rows, beside its other layers."""
     options = {"DESCRIPTION": description} if description else None
     # GeoPackage 1.2 rather than GDAL's newer default (1.4): GDAL < 3.7, as in
     # many QGIS installs, warns on every open of a 1.4 file. Creation-time only.
@@ -259,6 +290,14 @@ def _write_layer(path: Path, name: str, frame: pd.DataFrame, description: str) -
         # pyogrio writes a frame without geometry as an 'attributes' table, which QGIS opens as a table.
         pyogrio.write_dataframe(frame, path, layer=name, driver="GPKG", layer_options=options,
                                 dataset_options=dataset)
+
+
+def _append_rows(path: Path, name: str, frame: pd.DataFrame) -> None:
+    """Append ``frame``'s rows to the existing layer ``name`` (same fields, in the same order)."""
+    if isinstance(frame, gpd.GeoDataFrame):
+        frame.to_file(path, driver="GPKG", layer=name, engine="pyogrio", index=False, mode="a")
+    else:
+        pyogrio.write_dataframe(frame, path, layer=name, driver="GPKG", append=True)
 
 
 def _utc_now() -> str:
@@ -367,6 +406,160 @@ def _exists_error(final: Path) -> OutputError:
                                    f"(overwrite=True) to replace it, or choose another output path"), errno.EEXIST)
 
 
+class GeoPackageWriter:
+    """One GeoPackage written layer by layer, in pieces, and renamed into place only when complete.
+
+    Rows go into a hidden partial file next to the target (in its folder,
+    because :func:`os.replace` is only atomic within one file system; tagged
+    with the process id so concurrent writers never share one). The first
+    :meth:`add` of a layer creates it, later ones append to it, so layers of
+    any size can be streamed with bounded memory. :meth:`commit` writes the
+    run metadata and the QGIS styles, flushes the file to disk and renames it
+    onto the target. Any failure, or leaving the ``with`` block without
+    :meth:`commit`, removes the partial file: the target keeps its previous
+    content, or stays absent.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Target ``.gpkg`` file. Its folder must exist.
+    overwrite : bool
+        Replace an existing file at ``path`` (at commit). Without it an
+        existing file is an error, checked now and again at commit.
+
+    Raises
+    ------
+    OutputError
+        (an OSError) ``path`` exists and ``overwrite`` is false, is a folder,
+        or its folder is missing or not writable; later also from :meth:`add`
+        and :meth:`commit` when the disk is full.
+
+    Notes
+    -----
+    One writer is used by one thread at a time. A writer that failed once
+    removes its partial file and refuses further calls.
+    """
+
+    def __init__(self, path, *, overwrite: bool = False):
+        self.path = Path(os.fspath(path))
+        self._overwrite = overwrite
+        if self.path.is_dir():
+            raise _with_errno(OutputError(f"output path {self.path} is a folder; give a .gpkg file name inside it"),
+                              errno.EISDIR)
+        if self.path.exists() and not overwrite:
+            raise _exists_error(self.path)
+        self._tmp = self.path.with_name(f".{self.path.stem}.partial-{os.getpid()}-{secrets.token_hex(4)}.gpkg")
+        self._fields: dict[str, list] = {}  # layer -> its columns, in order
+        self._tables: dict[str, str] = {}  # lower-case name -> name, for case-insensitive clashes
+        self._crs = _SharedCRS()
+        self._state = "open"
+        with self._guard():
+            # Creating the file ourselves first gives a real OSError (EACCES, EROFS, ENOENT...)
+            # instead of GDAL's generic "unable to open database file".
+            os.close(os.open(self._tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+            self._tmp.unlink()  # GDAL must create the GeoPackage itself
+
+    @property
+    def layers(self) -> list[str]:
+        """Names of the layers written so far, in order."""
+        return list(self._fields)
+
+    @contextlib.contextmanager
+    def _guard(self):
+        if self._state != "open":
+            raise OutputError(f"the GeoPackage writer for {self.path} is {self._state}; nothing more can be written")
+        try:
+            yield
+        except BaseException as exc:
+            free = _free_bytes(self.path.parent)  # before removing the partial file frees its space
+            self._state = "failed"
+            _remove_partial(self._tmp)
+            if isinstance(exc, OutputError):
+                raise
+            if isinstance(exc, OSError):
+                raise _output_error(self.path, exc, free) from exc
+            if isinstance(exc, (sqlite3.Error, pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError)) and (
+                _STORAGE_MESSAGES.search(str(exc)) or (free is not None and free < _LOW_SPACE_BYTES)
+            ):
+                raise _output_error(self.path, exc, free) from exc
+            raise
+
+    def add(self, name: str, frame: pd.DataFrame, description: str = "") -> None:
+        """Write ``frame``'s rows into layer ``name``: the first call creates the layer, later ones append.
+
+        Parameters
+        ----------
+        name : str
+            Layer (table) name.
+        frame : GeoDataFrame or DataFrame
+            The rows. The first piece fixes the layer's fields and geometry;
+            later pieces must have the same columns in the same order, and the
+            CRS of every spatial layer. The index is not written.
+        description : str
+            Shown in QGIS; used when the layer is created.
+
+        Raises
+        ------
+        LayerSchemaError, CRSError
+            As for :func:`write_geopackage`, or a later piece whose columns differ.
+        """
+        with self._guard():
+            if name not in self._fields:
+                problems = _layer_problems(name, frame, self._tables)
+                if problems:
+                    raise LayerSchemaError(f"cannot write layer {name!r}, {len(problems)} problem(s): "
+                                           + "; ".join(problems), problems)
+                self._crs.check(name, frame)
+                _write_layer(self._tmp, name, _table(frame), description)
+                self._fields[name] = list(frame.columns)
+                return
+            if not isinstance(frame, pd.DataFrame) or list(frame.columns) != self._fields[name]:
+                cols = list(frame.columns) if isinstance(frame, pd.DataFrame) else type(frame).__name__
+                raise LayerSchemaError(f"layer {name!r}: a later piece has the columns {cols}, "
+                                       f"but the layer was created with {self._fields[name]}")
+            self._crs.check(name, frame)
+            if len(frame):
+                _append_rows(self._tmp, name, _table(frame))
+
+    def commit(self, styles: Mapping[str, tuple[str, str, str]] | None = None,
+               metadata_table: Mapping[str, Any] | pd.DataFrame | None = None) -> Path:
+        """Write the metadata table and styles, flush to disk, rename onto the target; return its path.
+
+        ``styles`` and ``metadata_table`` are as for :func:`write_geopackage`.
+        """
+        with self._guard():
+            if metadata_table is not None:
+                if METADATA_TABLE in self._fields:
+                    raise LayerSchemaError(f"layer {METADATA_TABLE!r} is given both as a layer and as "
+                                           f"metadata_table; give it once")
+                self.add(METADATA_TABLE, _metadata_frame(metadata_table))
+            if not self._fields:
+                raise LayerSchemaError("nothing to write: no layer was added and no metadata_table was given")
+            style_rows = _prepare_styles(styles, self._fields)
+            if style_rows:
+                _write_layer_styles(self._tmp, style_rows)
+            _fsync_file(self._tmp)
+            if self.path.exists() and not self._overwrite:  # appeared while we were writing
+                raise _exists_error(self.path)
+            os.replace(self._tmp, self.path)
+            self._state = "committed"
+        _fsync_dir(self.path.parent)
+        return self.path
+
+    def abort(self) -> None:
+        """Discard what was written (the target is left as it was); calling it again does nothing."""
+        if self._state == "open":
+            self._state = "aborted"
+            _remove_partial(self._tmp)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        self.abort()  # after commit: nothing to do
+        return False
+
+
 def write_geopackage(path, layers: Mapping[str, pd.DataFrame], styles: Mapping[str, tuple[str, str, str]] | None = None,
                      metadata_table: Mapping[str, Any] | pd.DataFrame | None = None, *,
                      overwrite: bool = False) -> Path:
@@ -406,48 +599,18 @@ def write_geopackage(path, layers: Mapping[str, pd.DataFrame], styles: Mapping[s
     OutputError
         (an OSError) ``path`` exists and ``overwrite`` is false, or the folder is
         missing or not writable, or the disk is full. No temporary file is left.
+
+    See Also
+    --------
+    GeoPackageWriter : the same, for layers written a piece at a time.
     """
-    final = Path(os.fspath(path))
+    # Everything is checked before a file is created.
     frames = _prepare(layers, metadata_table)
     style_rows = _prepare_styles(styles, frames)
-    descriptions = {name: spec[2] for name, spec in style_rows.items()}
-
-    if final.is_dir():
-        raise _with_errno(OutputError(f"output path {final} is a folder; give a .gpkg file name inside it"),
-                          errno.EISDIR)
-    if final.exists() and not overwrite:
-        raise _exists_error(final)
-
-    # In the target folder (os.replace is only atomic within one file system), hidden,
-    # and unique per process and call so concurrent writers never share a partial file.
-    tmp = final.with_name(f".{final.stem}.partial-{os.getpid()}-{secrets.token_hex(4)}.gpkg")
-    try:
-        # Creating the file ourselves first gives a real OSError (EACCES, EROFS, ENOENT...)
-        # instead of GDAL's generic "unable to open database file".
-        os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
-        tmp.unlink()  # GDAL must create the GeoPackage itself
+    with GeoPackageWriter(path, overwrite=overwrite) as writer:
         for name, frame in frames.items():
-            _write_layer(tmp, name, frame, descriptions.get(name, ""))
-        if style_rows:
-            _write_layer_styles(tmp, style_rows)
-        _fsync_file(tmp)
-        if final.exists() and not overwrite:  # appeared while we were writing
-            raise _exists_error(final)
-        os.replace(tmp, final)
-    except BaseException as exc:
-        free = _free_bytes(final.parent)  # before removing the partial file frees its space
-        _remove_partial(tmp)
-        if isinstance(exc, OutputError):
-            raise
-        if isinstance(exc, OSError):
-            raise _output_error(final, exc, free) from exc
-        if isinstance(exc, (sqlite3.Error, pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError)) and (
-            _STORAGE_MESSAGES.search(str(exc)) or (free is not None and free < _LOW_SPACE_BYTES)
-        ):
-            raise _output_error(final, exc, free) from exc
-        raise
-    _fsync_dir(final.parent)
-    return final
+            writer.add(name, frame, style_rows[name][2] if name in style_rows else "")
+        return writer.commit(style_rows)
 
 
 # --------------------------------------------------------------------------- reading
