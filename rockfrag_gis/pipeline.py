@@ -20,25 +20,26 @@ writes it to the work folder and forgets it. A longer line is split into
 chunk jobs; their accumulators are merged here as they arrive (integer sums,
 so in any order) and one "finish" job does the rest on a worker. So this
 process does little per line (the serial part stays small as workers are
-added), and its memory does not grow with the trajectories, pieces or
-figures of the lines already done: only the final layers, built from the
-work folder at the end, are held at once.
+added), and its memory does not grow with the number of lines: it holds
+neither the trajectories, pieces and figures of the lines done nor their
+layers (see below).
 
 Seeds are derived per fall line from (run seed, line id), runs are keyed by
 (seed, run index) and accumulators are exact, so the output does not depend
 on which other lines run, in which order, on how many workers, on the backend
 or on ``chunk_runs``.
+
+Writing overlaps the simulation: a background thread
+(:class:`~rockfrag_gis.workfolder.LayerStream`) appends the committed lines,
+in line order, to the partial GeoPackage while the later lines still run, so
+neither the layers nor their writing pile up at the end. What is left after
+the last line is the last batch, the metadata, the styles and the rename.
 """
 
 from __future__ import annotations
 
 import collections
-import contextlib
-import dataclasses
-import errno
 import functools
-import hashlib
-import json
 import logging
 import math
 import os
@@ -60,20 +61,19 @@ import pandas as pd
 from . import __version__
 from .config import PipelineConfig, load_config
 from .errors import OutputError, RockfragError
-from .io.folders import make_output_dir
 from .executors import ExecutionError, WorkerTraceback, open_executor
+from .io.folders import make_output_dir
+from .io.geopackage import GeoPackageWriter
+from .io.hazard_layers import LAYER_NAMES
 from .montecarlo import assemble, pack_problem, run_chunk, simulate
 from .preparation import FallLineTask, PreparedRun, checksum, line_seed, prepare
 from .results import SimulationResult, piece_columns, trajectory_paths
 from .stats import AlongProfileAccumulator, _qname
+from .workfolder import (WORK_DIR_NAME, LayerStream, commit_line, manifest, open_work, output_lock, remove_stale,
+                         write_atomic)
 
 log = logging.getLogger(__name__)
 
-WORK_DIR_NAME = ".rockfrag-work"
-#: Version of the work-folder files; records of another format are redone, not read.
-WORK_FORMAT = 3
-#: Layers of the GeoPackage, in the order written (run_metadata comes last).
-LAYER_NAMES = ("profiles", "stations", "profile_segments", "stop_points", "runout_points")
 
 
 # --------------------------------------------------------------------------- job inputs and outputs
@@ -211,18 +211,13 @@ def finish_job(arg) -> LineDone:
 
 def finish_line(ctx: LineContext, task: FallLineTask, prof, prob, acc, pieces: list, run_tables: list) -> LineDone:
     """Result, statistics, layer rows and figure of one fall line from its accumulator and pieces (in run order)."""
-    from .io.hazard_layers import build_layers
+    from .io.hazard_layers import line_layers
 
     result = assemble(prob, acc, pieces, run_tables, None, task.percentiles)
     outcome = summarise_line(task, prof, result, ctx)
-    # One line through the same layer builder as a whole run: concatenating these rows
-    # in line order gives exactly what build_layers gives for all lines at once.
-    # Without a CRS: it is the same for every line and set once on each whole layer, whereas a
+    # Without a CRS: it is the same for every line and set once on each batch written, whereas a
     # CRS in each of 5 x N small frames would cost a WKT parse every time one is unpickled.
-    one = PreparedRun(config=None, crs=None, dem_cell_m=math.nan, tasks=[], profiles={task.index: prof},
-                      skipped=[], notes=[], inputs={})
-    layers, _ = build_layers([outcome], one, {"config_hash_sha256": ctx.config_hash,
-                                              "rockfrag_gis_version": ctx.version})
+    layers = line_layers(outcome, prof, {"config_hash_sha256": ctx.config_hash, "rockfrag_gis_version": ctx.version})
     blobs = [pickle.dumps(layers[name], protocol=pickle.HIGHEST_PROTOCOL) for name in LAYER_NAMES]
     png = _render_figure(ctx, task, result, outcome) if ctx.figures else None
     return LineDone(index=task.index, line_id=task.line_id, n_runs=task.n_runs, layers=blobs, figure_png=png)
@@ -348,127 +343,6 @@ def _figure_name(run_name: str, line_id) -> str:
     return f"{run_name}_line_{safe}.png"
 
 
-def _line_file(work: Path, index: int) -> Path:
-    return work / f"line_{index:06d}.pkl"
-
-
-def _write_atomic(path: Path, write) -> None:
-    """Write through a temporary file, fsync it, rename: the path holds all of it or nothing.
-
-    The folder is not fsynced per file: after a power cut a rename may be lost,
-    and the line is then simply redone; its content is never half there.
-    """
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        if isinstance(exc, OSError):
-            raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from exc
-        raise
-
-
-def _commit(work: Path, task: FallLineTask, blobs: list | None = None, figure: str | None = None,
-            skipped: str | None = None) -> None:
-    """Commit one finished (or skipped) line: a header pickle, then each layer's rows pickled on its own.
-
-    The header alone tells a resumed run what the file holds; each layer can be
-    read without the others, so the final layers are put together one at a time.
-    """
-    blobs = blobs or []
-    header = {"format": WORK_FORMAT, "index": task.index, "line_id": task.line_id, "skipped": skipped,
-              "figure": figure, "sizes": [len(b) for b in blobs]}
-
-    def write(f):
-        pickle.dump(header, f, protocol=pickle.HIGHEST_PROTOCOL)
-        for b in blobs:
-            f.write(b)
-
-    _write_atomic(_line_file(work, task.index), write)
-
-
-def _read_header(path: Path) -> dict | None:
-    try:
-        with open(path, "rb") as f:
-            h = pickle.load(f)
-            h["start"] = f.tell()
-        ok = isinstance(h, dict) and h.get("format") == WORK_FORMAT
-        ok = ok and (h["skipped"] is not None or path.stat().st_size == h["start"] + sum(h["sizes"]))
-        return h if ok else None
-    except Exception:  # unreadable or another format: the line is redone
-        return None
-
-
-def _read_layer(path: Path, header: dict, name: str):
-    k = LAYER_NAMES.index(name)
-    with open(path, "rb") as f:
-        f.seek(header["start"] + sum(header["sizes"][:k]))
-        return pickle.loads(f.read(header["sizes"][k]))
-
-
-def _manifest(prepared: PreparedRun, chash: str, sums: dict) -> dict:
-    """What the committed lines depend on beyond the config hash (which does not cover file contents)."""
-    ids = hashlib.sha256(repr([(t.index, t.line_id, t.seed, t.n_runs) for t in prepared.tasks]).encode()).hexdigest()
-    return {"format": WORK_FORMAT, "rockfrag_gis_version": __version__, "config_hash": chash, "inputs": sums,
-            "lines": ids}
-
-
-@contextlib.contextmanager
-def _output_lock(out_dir: Path, name: str):
-    """Hold a lock on ``<out>/<name>`` so two runs never share a work folder or race on the GeoPackage."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX: no lock
-        yield
-        return
-    base = out_dir / WORK_DIR_NAME
-    base.mkdir(exist_ok=True)
-    path = base / f"{name}.lock"
-    fh = open(path, "a+")
-    try:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError as e:
-        fh.close()
-        if e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
-            raise OutputError(f"another rockfrag run is writing {name} in {out_dir}; wait for it to finish "
-                              f"or choose another --out") from None
-        raise
-    try:
-        yield
-    finally:
-        with contextlib.suppress(OSError):
-            path.unlink()
-        fh.close()
-        with contextlib.suppress(OSError):
-            base.rmdir()  # only if empty: other runs' work folders stay
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _remove_stale(folder: Path, pattern: str) -> None:
-    """Remove temporary files of killed processes (SIGKILL leaves them; their pid is in the name)."""
-    rx = re.compile(pattern)
-    for p in folder.glob(".*"):
-        m = rx.fullmatch(p.name)
-        if m and int(m.group("pid")) != os.getpid() and not _pid_alive(int(m.group("pid"))):
-            with contextlib.suppress(OSError):
-                p.unlink()
-                log.info("removed %s, left by an interrupted run", p)
-
-
 # --------------------------------------------------------------------------- run
 
 
@@ -478,7 +352,12 @@ class PipelineReport:
 
     ``skipped`` lists ``(line id, reason)`` of every fall line left out: those
     refused when reading the inputs first, then those whose simulation failed,
-    in line order. ``backend`` says where the jobs ran.
+    in line order. ``backend`` says where the jobs ran. ``timings`` gives
+    the seconds of each phase: ``prepare_s`` (reading and checking the
+    inputs), ``simulate_s`` (until the last line is committed), ``write_s``
+    (the background thread writing the layers, which overlaps the
+    simulation) and ``finish_s`` (from the last line to the GeoPackage in
+    place, with the figures).
     """
 
     geopackage: Path
@@ -491,6 +370,7 @@ class PipelineReport:
     notes: list
     backend: str = ""
     overview_map: Path | None = None
+    timings: dict = field(default_factory=dict)
 
 
 def _output_paths(config: PipelineConfig, out_path) -> tuple[Path, Path]:
@@ -570,66 +450,39 @@ def run_pipeline(config, out_path=None, overwrite: bool = False, workers=None, s
     workers = config.run.workers if workers is None else workers
     scheduler = config.run.scheduler if scheduler is None else scheduler
 
-    with _output_lock(out_dir, config.run.name):
-        _remove_stale(out_dir, rf"\.{re.escape(gpkg.stem)}\.partial-(?P<pid>\d+)-[0-9a-f]+\.gpkg(-journal|-wal|-shm)?")
-        # The workers start (and import) while the inputs are read.
-        with open_executor(workers, scheduler, warmup=functools.partial(_warm_up, config.outputs.figures)) as ex:
-            prepared = prepare(config)
-            chash = config.hash()
-            sums = {role: checksum(path) for role, path in prepared.inputs.items()}
-            work = out_dir / WORK_DIR_NAME / chash[:16]
-            done = _open_work(work, _manifest(prepared, chash, sums), prepared, resume)
-            resumed = len(done)
-            failed_at_run = _simulate(ex, config, prepared, chash, work, done, progress)
-            backend = ex.name
-        report = _finish_run(config, prepared, chash, sums, work, gpkg, out_dir, started, resumed, t0)
-    report.backend = backend
+    timings = {}
+    with output_lock(out_dir, config.run.name):
+        remove_stale(out_dir, rf"\.{re.escape(gpkg.stem)}\.partial-(?P<pid>\d+)-[0-9a-f]+\.gpkg(-journal|-wal|-shm)?")
+        stream = None
+        try:
+            # The workers start (and import) while the inputs are read.
+            with open_executor(workers, scheduler, warmup=functools.partial(_warm_up, config.outputs.figures)) as ex:
+                t = time.perf_counter()
+                prepared = prepare(config)
+                chash = config.hash()
+                sums = {role: checksum(path) for role, path in prepared.inputs.items()}
+                timings["prepare_s"] = time.perf_counter() - t
+                work = out_dir / WORK_DIR_NAME / chash[:16]
+                done = open_work(work, manifest(prepared, chash, sums), prepared, resume)
+                resumed = len(done)
+                t = time.perf_counter()
+                stream = LayerStream(GeoPackageWriter(gpkg, overwrite=True), work, prepared.tasks, prepared.crs)
+                stream.committed(done)
+                failed_at_run = _simulate(ex, config, prepared, chash, work, done, stream, progress)
+                timings["simulate_s"] = time.perf_counter() - t
+                backend = ex.name
+            t = time.perf_counter()
+            report = _finish_run(config, prepared, chash, sums, work, stream, out_dir, started, resumed, t0)
+            timings["finish_s"] = time.perf_counter() - t
+        except BaseException:
+            if stream is not None:
+                stream.abort()  # the partial GeoPackage goes; the committed lines stay for --resume
+            raise
+    timings["write_s"] = stream.seconds
+    report.backend, report.timings = backend, timings
     if failed_at_run:
         log.info("%d fall line(s) failed during the simulation and were skipped", failed_at_run)
     return report
-
-
-def _open_work(work: Path, manifest: dict, prepared: PreparedRun, resume: bool) -> set:
-    """Prepare the work folder; with ``resume``, the indices of the lines already committed in it."""
-    mpath = work / "manifest.json"
-    if work.exists() and not resume:
-        n = len(list(work.glob("line_*.pkl")))
-        if n:
-            log.warning("discarding %d fall line(s) finished by an interrupted run in %s (pass --resume to keep "
-                        "them)", n, work)
-        shutil.rmtree(work)
-    elif work.exists():
-        try:
-            old = json.loads(mpath.read_text())
-        except (OSError, ValueError):
-            old = None
-        if old != manifest:
-            why = ("it has no readable manifest" if old is None else
-                   "the input files, the fall lines or the rockfrag_gis version changed since")
-            log.warning("cannot resume from %s (%s): starting again", work, why)
-            shutil.rmtree(work)
-    try:
-        work.mkdir(parents=True, exist_ok=True)
-        if not mpath.exists():
-            _write_atomic(mpath, lambda f: f.write(json.dumps(manifest, sort_keys=True, indent=1).encode()))
-    except OSError as e:
-        raise OutputError(f"cannot create the work folder {work}: {e.strerror or e}") from e
-    if not resume:
-        return set()
-    _remove_stale(work, r"\.line_\d+\.pkl\.(?P<pid>\d+)\.tmp")
-    done = set()
-    for task in prepared.tasks:
-        f = _line_file(work, task.index)
-        if not f.exists():
-            continue
-        h = _read_header(f)
-        if h is not None and h["index"] == task.index and h["line_id"] == task.line_id:
-            done.add(task.index)
-        else:
-            log.warning("%s is not a finished record of fall line %r: the line is redone", f, task.line_id)
-    if done:
-        log.info("resuming: %d of %d fall lines already done", len(done), len(prepared.tasks))
-    return done
 
 
 def _line_error(task: FallLineTask, fail: LineFailed) -> RockfragError:
@@ -657,8 +510,11 @@ def _line_error(task: FallLineTask, fail: LineFailed) -> RockfragError:
 
 
 def _simulate(ex, config: PipelineConfig, prepared: PreparedRun, chash: str, work: Path, done: set,
-              progress: bool) -> int:
-    """Run every line not in ``done`` on ``ex``, committing each as it finishes; returns the lines skipped here."""
+              stream: LayerStream, progress: bool) -> int:
+    """Run every line not in ``done`` on ``ex``, committing each as it finishes; returns the lines skipped here.
+
+    Each committed line is handed to ``stream``, whose error (a full disk, say) stops the run.
+    """
     tasks = {t.index: t for t in prepared.tasks}
     todo = [t for t in prepared.tasks if t.index not in done]
     ctx = LineContext(
@@ -705,6 +561,7 @@ def _simulate(ex, config: PipelineConfig, prepared: PreparedRun, chash: str, wor
                 ex.submit(*nxt)
             if not ex.pending:
                 break
+            stream.check()
             for key, res in ex.wait():
                 index = key[1]
                 task = tasks[index]
@@ -719,7 +576,8 @@ def _simulate(ex, config: PipelineConfig, prepared: PreparedRun, chash: str, wor
                             raise err from WorkerTraceback(res.traceback)
                         raise err
                     log.warning("fall line %r failed and is skipped: %s", task.line_id, res.message)
-                    _commit(work, task, skipped=str(err))
+                    commit_line(work, task, skipped=str(err))
+                    stream.committed((index,))
                     n_skipped += 1
                 elif isinstance(res, ChunkOutput):
                     n = res.run_table.shape[0]
@@ -746,8 +604,9 @@ def _simulate(ex, config: PipelineConfig, prepared: PreparedRun, chash: str, wor
                     if res.figure_png is not None:
                         # The figure first: a committed line always has its figure.
                         figure = _figure_name(config.run.name, task.line_id)
-                        _write_atomic(work / figure, lambda f, b=res.figure_png: f.write(b))
-                    _commit(work, task, blobs=res.layers, figure=figure)
+                        write_atomic(work / figure, lambda f, b=res.figure_png: f.write(b))
+                    commit_line(work, task, blobs=res.layers, figure=figure)
+                    stream.committed((index,))
                     n_done += 1
                     bar.set_postfix_str(f"{n_done + n_skipped}/{len(todo)} lines", refresh=False)
     finally:
@@ -755,62 +614,34 @@ def _simulate(ex, config: PipelineConfig, prepared: PreparedRun, chash: str, wor
     return n_skipped
 
 
-def _finish_run(config: PipelineConfig, prepared: PreparedRun, chash: str, sums: dict, work: Path, gpkg: Path,
-                out_dir: Path, started, resumed: int, t0: float) -> PipelineReport:
-    """Layers from the committed lines -> GeoPackage (atomic); figures into place; work folder removed."""
-    import geopandas as gpd
+def _finish_run(config: PipelineConfig, prepared: PreparedRun, chash: str, sums: dict, work: Path,
+                stream: LayerStream, out_dir: Path, started, resumed: int, t0: float) -> PipelineReport:
+    """Last lines, metadata and styles into the GeoPackage (renamed into place); figures moved; work folder removed."""
+    from .io.hazard_layers import layer_styles
 
-    from .io.geopackage import write_geopackage
-    from .io.hazard_layers import _styles
-
-    headers, figures = [], []
-    skipped = list(prepared.skipped)
-    for task in prepared.tasks:
-        path = _line_file(work, task.index)
-        h = _read_header(path)
-        if h is None:
-            raise OutputError(f"{path} is missing or damaged; run again with --resume to redo that fall line")
-        if h["skipped"] is not None:
-            skipped.append((task.line_id, h["skipped"]))
-            continue
-        headers.append((path, h))
-        if h["figure"]:
-            figures.append(h["figure"])
-    if not headers:
+    stream.finish()
+    skipped = list(prepared.skipped) + stream.skipped
+    n_lines = stream.lines_written
+    if not n_lines:
         from .errors import InputDataError
 
         detail = "; ".join(f"{lid}: {why}" for lid, why in skipped)
         raise InputDataError(f"no fall line could be simulated ({detail})")
-    # One layer at a time, so the lines' rows of only one layer are held beside the layers built.
-    layers = {}
-    for name in LAYER_NAMES:
-        parts, first = [], None
-        for path, h in headers:
-            df = _read_layer(path, h, name)
-            if len(df):
-                parts.append(df)
-            elif first is None:
-                first = df  # keeps the columns if no line has a row
-        frame = pd.concat(parts, ignore_index=True) if parts else first
-        layers[name] = gpd.GeoDataFrame(frame, geometry="geometry", crs=prepared.crs)
-        del parts, frame
-    # Styles need every line (class breaks over all values), so they are made here, not per line.
-    styles = _styles(layers)
+    # The energy classes are quantiles over every segment, so the styles are made once all are written.
+    styles = layer_styles(stream.columns, stream.n_rows, stream.segment_e_p95_kj())
     ended = datetime.now(timezone.utc)
-    n_lines = len(headers)
     metadata = _metadata(prepared, chash, sums, started, ended, resumed, n_lines, skipped)
-    write_geopackage(gpkg, layers, styles, metadata, overwrite=True)
+    gpkg = stream.writer.commit(styles, metadata)
     overview = None
     if config.outputs.figures:
-        overview = _write_overview(config, prepared, layers, out_dir / "figures")
-    del layers
+        overview = _write_overview(config, prepared, gpkg, out_dir / "figures")
 
     paths = []
-    if figures:
+    if stream.figures:
         fig_dir = out_dir / "figures"
         try:
             fig_dir.mkdir(exist_ok=True)
-            for name in figures:
+            for name in stream.figures:
                 src, dst = work / name, fig_dir / name
                 if src.exists():  # else moved by an earlier, interrupted finish
                     os.replace(src, dst)
@@ -822,9 +653,13 @@ def _finish_run(config: PipelineConfig, prepared: PreparedRun, chash: str, sums:
                           config_hash=chash, seconds=time.time() - t0, notes=prepared.notes, overview_map=overview)
 
 
-def _write_overview(config: PipelineConfig, prepared: PreparedRun, layers: dict, fig_dir: Path) -> Path:
-    """The run on a map: hillshaded DEM, sources, fall lines, stations by reach probability, runout P95."""
+def _write_overview(config: PipelineConfig, prepared: PreparedRun, gpkg: Path, fig_dir: Path) -> Path:
+    """The run on a map: hillshaded DEM, sources, fall lines, stations by reach probability, runout P95.
+
+    Read back from the finished GeoPackage: the layers were never all in memory.
+    """
     import geopandas as gpd
+    import pyogrio
     import rasterio
 
     from .plotting import plot_overview_map
@@ -836,14 +671,15 @@ def _write_overview(config: PipelineConfig, prepared: PreparedRun, layers: dict,
     if sources.crs is not None:
         sources = sources.to_crs(prepared.crs)
     rings = [g.exterior.xy for g in sources.geometry.explode(index_parts=False) if g is not None and not g.is_empty]
-    st = layers["stations"]
-    rp = layers["runout_points"]
+    lines = pyogrio.read_dataframe(gpkg, layer="profiles", columns=[])
+    st = pyogrio.read_dataframe(gpkg, layer="stations", columns=["reach_probability"])
+    rp = pyogrio.read_dataframe(gpkg, layer="runout_points", columns=["statistic", "weighting"])
     rp = rp[(rp["statistic"] == "p95") & (rp["weighting"] == "count")]
     fig_dir.mkdir(parents=True, exist_ok=True)
     return plot_overview_map(
         fig_dir / f"{config.run.name}_overview.png", dem_z_m=z, dem_extent=(b.left, b.right, b.bottom, b.top),
         title=f"{config.run.name}: reach probability at the stations, runout P95 (x)",
-        lines_xy=[g.xy for g in layers["profiles"].geometry], sources=rings,
+        lines_xy=[g.xy for g in lines.geometry], sources=rings,
         stations_xy=(st.geometry.x.to_numpy(), st.geometry.y.to_numpy()),
         stations_value=st["reach_probability"].to_numpy(), value_label="Reach probability (by count)",
         runout_xy=(rp.geometry.x.to_numpy(), rp.geometry.y.to_numpy()))

@@ -4,8 +4,8 @@ The sample project (9 fall lines) with few runs, figures off: run in this
 process, on 2 local worker processes, with lines split into chunks, and on a
 Dask ``LocalCluster`` of 2 worker processes; every layer's attributes and
 geometries must be equal exactly. Also: a worker's exception is a clear
-error naming the fall line, and the per-line layer rows put together equal
-``build_layers`` of all lines at once.
+error naming the fall line, and the GeoPackage streamed in batches as lines
+finish equals ``build_layers`` of all lines written at once.
 """
 
 from __future__ import annotations
@@ -120,37 +120,43 @@ def test_split_lines_equal_whole_lines(serial, tmp_path):
     # 200 runs per line in chunks of 64 (the last one short): chunk jobs merged here, then a finish job.
     report = run_pipeline(sample_config(chunk_runs=64), out_path=tmp_path, workers=2)
     out = read_outputs(report.geopackage)
-    # chunk_runs is part of the config hash (config.py), so the hash and the resolved config
-    # written into the outputs differ; every number does not.
-    assert out["run_metadata"]["config_hash_sha256"] != serial[1]["run_metadata"]["config_hash_sha256"]
-    assert_same_outputs(serial[1], out, ignore_meta=("config_hash_sha256", "config_toml"),
-                        ignore_columns=("config_hash",))
+    # chunk_runs changes no result, so it is not part of the config hash (config.py); only the
+    # resolved config written into the outputs shows it.
+    assert out["run_metadata"]["config_hash_sha256"] == serial[1]["run_metadata"]["config_hash_sha256"]
+    assert "chunk_runs = 64" in out["run_metadata"]["config_toml"]
+    assert_same_outputs(serial[1], out, ignore_meta=("config_toml",))
 
 
 def test_split_lines_in_this_process_equal_whole_lines(serial, tmp_path):
     report = run_pipeline(sample_config(chunk_runs=70), out_path=tmp_path, workers=1)
-    assert_same_outputs(serial[1], read_outputs(report.geopackage), ignore_meta=("config_hash_sha256", "config_toml"),
-                        ignore_columns=("config_hash",))
+    assert_same_outputs(serial[1], read_outputs(report.geopackage), ignore_meta=("config_toml",))
 
 
-def test_line_rows_put_together_equal_build_layers_of_all_lines(tmp_path, monkeypatch):
-    """Workers lay out one line each; joined in line order they must be what build_layers gives for all."""
+def test_streamed_geopackage_equals_all_layers_written_at_once(tmp_path, monkeypatch):
+    """Workers lay out one line each and the layers are appended in small batches as lines finish: the
+    GeoPackage must equal build_layers of all lines at once, written in one go."""
+    from rockfrag_gis import workfolder
     from rockfrag_gis.io import geopackage, hazard_layers
     from rockfrag_gis.montecarlo import run_chunk
     from rockfrag_gis.preparation import prepare
     from rockfrag_gis.results import piece_columns
     from rockfrag_gis.stats import AlongProfileAccumulator
 
-    written = {}
-    real_write = geopackage.write_geopackage
+    adds = []
+    real_add = geopackage.GeoPackageWriter.add
 
-    def spy(path, layers, styles, metadata, **kw):
-        written.update(layers=layers, styles=styles, metadata=metadata)
-        return real_write(path, layers, styles, metadata, **kw)
+    def spy(self, name, frame, description=""):
+        adds.append((name, len(frame)))
+        return real_add(self, name, frame, description)
 
-    monkeypatch.setattr(geopackage, "write_geopackage", spy)
+    monkeypatch.setattr(geopackage.GeoPackageWriter, "add", spy)
+    monkeypatch.setattr(workfolder, "FLUSH_ROWS", 150)  # a few lines per batch
     cfg = sample_config(n_runs=20)
-    run_pipeline(cfg, out_path=tmp_path, workers=1)
+    streamed = read_outputs(run_pipeline(cfg, out_path=tmp_path / "streamed", workers=2).geopackage)
+    # Really streamed: several pieces per layer, none of them the whole layer.
+    stations = [n for name, n in adds if name == "stations"]
+    assert len(stations) >= 3 and max(stations) < len(streamed["stations"]) and sum(stations) == len(
+        streamed["stations"])
 
     prepared = prepare(cfg)
     ctx = pipeline.LineContext(run_name=cfg.run.name, station_spacing_m=cfg.outputs.station_spacing_m,
@@ -164,11 +170,12 @@ def test_line_rows_put_together_equal_build_layers_of_all_lines(tmp_path, monkey
         pieces, rt, _ = run_chunk(prob, 0, t.n_runs, acc)
         result = pipeline.assemble(prob, acc, [piece_columns(pieces)], [rt], None, t.percentiles)
         outcomes.append(pipeline.summarise_line(t, prepared.profiles[t.index], result, ctx))
-    layers, styles = hazard_layers.build_layers(outcomes, prepared, written["metadata"])
-    assert list(written["layers"]) == list(layers)
-    for name in layers:
-        pd.testing.assert_frame_equal(written["layers"][name], layers[name], check_exact=True, obj=name)
-    assert written["styles"] == styles
+    layers, styles = hazard_layers.build_layers(outcomes, prepared, streamed["run_metadata"])
+    monkeypatch.undo()
+    whole = geopackage.write_geopackage(tmp_path / "whole.gpkg", layers, styles, streamed["run_metadata"])
+    assert_same_outputs(streamed, read_outputs(whole))
+    assert [name for name, _ in pyogrio.list_layers(whole)] == [name for name, _ in pyogrio.list_layers(
+        tmp_path / "streamed" / f"{cfg.run.name}.gpkg")]
 
 
 def _corrupt_line(monkeypatch, line_position: int, **changes):

@@ -25,7 +25,7 @@ import shapely
 from shapely.geometry import LineString
 from shapely.ops import substring
 
-from rockfrag_gis import pipeline
+from rockfrag_gis import pipeline, workfolder
 from rockfrag_gis.cli import main
 from rockfrag_gis.config import load_config
 from rockfrag_gis.errors import InputDataError, OutputError
@@ -133,14 +133,17 @@ def test_resume_reuses_committed_lines(reference, tmp_path, monkeypatch):
             run_pipeline(cfg, out_path=tmp_path, workers=1)
     assert len(list(work_folder(tmp_path, cfg).glob("line_*.pkl"))) == 9
     assert not (tmp_path / f"{NAME}.gpkg").exists()
+    assert not list(tmp_path.glob(".*partial*"))  # the GeoPackage being streamed was discarded
 
-    # Resumed: no line is simulated again.
+    # Resumed: no line is simulated again, even with another chunk size (it changes no result).
     monkeypatch.setattr(pipeline, "line_job", _must_not_run)
-    report = run_pipeline(cfg, out_path=tmp_path, workers=1, resume=True)
+    monkeypatch.setattr(pipeline, "chunk_job", _must_not_run)
+    other_chunks = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, chunk_runs=7))
+    report = run_pipeline(other_chunks, out_path=tmp_path, workers=1, resume=True)
     assert report.resumed_lines == 9 and report.n_lines == 9
     out = read_outputs(report.geopackage)
     assert out["run_metadata"]["resumed_lines"] == "9"
-    assert_same_outputs(reference, out, ignore_meta=("resumed_lines",))
+    assert_same_outputs(reference, out, ignore_meta=("resumed_lines", "config_toml"))
     assert not (tmp_path / WORK_DIR_NAME).exists()
 
 
@@ -180,7 +183,7 @@ def test_run_without_resume_discards_the_interrupted_lines(reference, tmp_path, 
 
 def test_a_second_run_on_the_same_output_is_refused(tmp_path):
     cfg = sample_config(n_runs=20)
-    with pipeline._output_lock(tmp_path, NAME):
+    with workfolder.output_lock(tmp_path, NAME):
         with pytest.raises(OutputError, match="another rockfrag run is writing"):
             run_pipeline(cfg, out_path=tmp_path, workers=1)
     assert not (tmp_path / f"{NAME}.gpkg").exists()

@@ -54,60 +54,101 @@ def _station_aliases(columns) -> dict:
     return out
 
 
+#: Layers of a run, in the order written, with the description QGIS shows for each.
+LAYER_DESCRIPTIONS = {
+    "profiles": "Fall lines and summaries",
+    "stations": "Reach probability (by count) at the stations",
+    "profile_segments": "Kinetic energy P95 (kJ) between stations",
+    "stop_points": "Stopped blocks and fragments (sample)",
+    "runout_points": "Runout percentiles",
+}
+LAYER_NAMES = tuple(LAYER_DESCRIPTIONS)
+
+
+def line_layers(outcome, prof, metadata: dict, crs=None) -> dict:
+    """The rows of every layer for one finished fall line.
+
+    Parameters
+    ----------
+    outcome : LineOutcome
+        The line reduced to its statistics (:func:`rockfrag_gis.pipeline.summarise_line`).
+    prof : FallLineProfile
+        Its profile (map geometry and chainages).
+    metadata : dict
+        Needs ``config_hash_sha256`` and ``rockfrag_gis_version``.
+    crs : optional
+        Set on every frame. Leave it out for rows that travel between
+        processes (parsing a CRS on every unpickling costs more than the
+        rows) and set it once on each whole layer.
+
+    Returns
+    -------
+    dict of str to GeoDataFrame
+        Layer name -> rows, in :data:`LAYER_NAMES` order. Concatenating the
+        rows of several lines in line order gives :func:`build_layers` of
+        those lines.
+    """
+    o = outcome
+    s = o.summary
+    row = {"line_id": str(o.line_id), "source_id": str(o.source_id), "n_runs": int(s["n_runs"]),
+           "seed": str(s["line_seed"]), "model_version": metadata["rockfrag_gis_version"],
+           "config_hash": metadata["config_hash_sha256"]}
+    for k in PROFILE_ALIASES:
+        if k not in row and k in s:
+            v = s[k]
+            row[k] = float(v) if isinstance(v, (float, np.floating)) else v
+    profiles = gpd.GeoDataFrame(pd.DataFrame([row]),
+                                geometry=[LineString(np.column_stack([prof.x_m, prof.y_m, prof.z_m]))], crs=crs)
+
+    st = o.stations.copy()
+    st.insert(0, "line_id", str(o.line_id))
+    geoms = [Point(x, y, z) for x, y, z in zip(st["map_x"], st["map_y"], st["ground_z_m"])]
+    stations = gpd.GeoDataFrame(st.drop(columns=["map_x", "map_y"]), geometry=geoms, crs=crs)
+
+    seg = st.iloc[:-1].drop(columns=["map_x", "map_y"]).reset_index(drop=True)
+    seg["chainage_end_m"] = st["chainage_m"].to_numpy()[1:]
+    seg_geoms = [_sub_line(prof, a, b) for a, b in zip(seg["chainage_m"], seg["chainage_end_m"])]
+    segments = gpd.GeoDataFrame(seg, geometry=seg_geoms, crs=crs)
+
+    sp = o.stops.copy()
+    sp.insert(0, "line_id", str(o.line_id))
+    geoms = [Point(x, y, z) for x, y, z in zip(sp["map_x"], sp["map_y"], sp["z_m"])]
+    stops = gpd.GeoDataFrame(sp.drop(columns=["map_x", "map_y"]), geometry=geoms, crs=crs)
+
+    rp = o.runout_points.copy()
+    rp.insert(0, "line_id", str(o.line_id))
+    geoms = [Point(x, y, z) for x, y, z in zip(rp["map_x"], rp["map_y"], rp["z_m"])]
+    runouts = gpd.GeoDataFrame(rp.drop(columns=["map_x", "map_y"]), geometry=geoms, crs=crs)
+    return {"profiles": profiles, "stations": stations, "profile_segments": segments, "stop_points": stops,
+            "runout_points": runouts}
+
+
 def build_layers(outcomes, prepared, metadata: dict):
-    """Layers and styles of a run from its finished fall lines (in line order)."""
+    """Layers and styles of a run from its finished fall lines (in line order), all held in memory."""
     crs = prepared.crs
-    cfg_hash = metadata["config_hash_sha256"]
-    prof_rows, prof_geoms = [], []
-    station_frames, segment_frames, stop_frames, runout_frames = [], [], [], []
+    parts = {name: [] for name in LAYER_NAMES}
     for o in outcomes:
-        prof = prepared.profiles[o.index]
-        s = o.summary
-        row = {"line_id": str(o.line_id), "source_id": str(o.source_id), "n_runs": int(s["n_runs"]),
-               "seed": str(s["line_seed"]), "model_version": metadata["rockfrag_gis_version"],
-               "config_hash": cfg_hash}
-        for k in PROFILE_ALIASES:
-            if k not in row and k in s:
-                v = s[k]
-                row[k] = float(v) if isinstance(v, (float, np.floating)) else v
-        prof_rows.append(row)
-        prof_geoms.append(LineString(np.column_stack([prof.x_m, prof.y_m, prof.z_m])))
-
-        st = o.stations.copy()
-        st.insert(0, "line_id", str(o.line_id))
-        geoms = [Point(x, y, z) for x, y, z in zip(st["map_x"], st["map_y"], st["ground_z_m"])]
-        station_frames.append(gpd.GeoDataFrame(st.drop(columns=["map_x", "map_y"]), geometry=geoms, crs=crs))
-
-        if len(st) >= 2:
-            seg = st.iloc[:-1].drop(columns=["map_x", "map_y"]).reset_index(drop=True)
-            seg["chainage_end_m"] = st["chainage_m"].to_numpy()[1:]
-            seg_geoms = [_sub_line(prof, a, b) for a, b in zip(seg["chainage_m"], seg["chainage_end_m"])]
-            segment_frames.append(gpd.GeoDataFrame(seg, geometry=seg_geoms, crs=crs))
-
-        sp = o.stops.copy()
-        sp.insert(0, "line_id", str(o.line_id))
-        geoms = [Point(x, y, z) for x, y, z in zip(sp["map_x"], sp["map_y"], sp["z_m"])]
-        stop_frames.append(gpd.GeoDataFrame(sp.drop(columns=["map_x", "map_y"]), geometry=geoms, crs=crs))
-
-        rp = o.runout_points.copy()
-        rp.insert(0, "line_id", str(o.line_id))
-        geoms = [Point(x, y, z) for x, y, z in zip(rp["map_x"], rp["map_y"], rp["z_m"])]
-        runout_frames.append(gpd.GeoDataFrame(rp.drop(columns=["map_x", "map_y"]), geometry=geoms, crs=crs))
-
-    profiles = gpd.GeoDataFrame(pd.DataFrame(prof_rows), geometry=prof_geoms, crs=crs)
-    stations = _concat(station_frames, crs)
-    segments = _concat(segment_frames, crs)
-    stops = _concat(stop_frames, crs)
-    runouts = _concat(runout_frames, crs)
-    layers = {"profiles": profiles, "stations": stations, "profile_segments": segments, "stop_points": stops,
-              "runout_points": runouts}
+        for name, frame in line_layers(o, prepared.profiles[o.index], metadata).items():
+            parts[name].append(frame)
+    layers = {name: concat_rows(frames, crs) for name, frames in parts.items()}
     return layers, _styles(layers)
 
 
-def _concat(frames, crs):
-    if not frames:
+def concat_rows(frames, crs):
+    """Rows of several lines (in line order) as one layer in ``crs``.
+
+    Lines without rows are left out of the concatenation (pandas would let
+    their empty columns change the dtypes); if no line has a row, the first
+    empty frame keeps the layer's fields.
+    """
+    rows = [f for f in frames if len(f)]
+    if rows:
+        frame = pd.concat(rows, ignore_index=True) if len(rows) > 1 else rows[0].reset_index(drop=True)
+    elif frames:
+        frame = frames[0]
+    else:
         return gpd.GeoDataFrame(geometry=[], crs=crs)
-    return gpd.GeoDataFrame(pd.concat(frames, ignore_index=True), geometry="geometry", crs=crs)
+    return gpd.GeoDataFrame(frame, geometry="geometry", crs=crs)
 
 
 def _sub_line(prof, a: float, b: float) -> LineString:
@@ -120,26 +161,50 @@ def _sub_line(prof, a: float, b: float) -> LineString:
 
 
 def _styles(layers) -> dict:
-    out = {}
     seg = layers["profile_segments"]
-    if len(seg) and "e_p95_kj" in seg:
-        breaks = S.breaks_from_values(seg["e_p95_kj"].to_numpy(dtype=float), 5)
+    values = seg["e_p95_kj"].to_numpy(dtype=float) if "e_p95_kj" in seg else np.empty(0)
+    return layer_styles({name: list(f.columns) for name, f in layers.items()},
+                        {name: len(f) for name, f in layers.items()}, values)
+
+
+def layer_styles(columns: dict, n_rows: dict, segment_e_p95_kj) -> dict:
+    """Default QGIS styles of the hazard layers, for :meth:`GeoPackageWriter.commit`.
+
+    Parameters
+    ----------
+    columns : dict of str to list of str
+        Each layer's fields (for the field aliases).
+    n_rows : dict of str to int
+        Each layer's number of rows: an empty layer gets no graduated style.
+    segment_e_p95_kj : array-like of float
+        ``e_p95_kj`` of every profile segment of the run: the energy classes
+        are quantiles over all of them, so they can only be made once every
+        line is done (8 bytes per segment is all a streamed run keeps for it).
+
+    Returns
+    -------
+    dict of str to (qml, sld, description)
+    """
+    out = {}
+    seg_cols = columns.get("profile_segments", [])
+    if n_rows.get("profile_segments", 0) and "e_p95_kj" in seg_cols:
+        breaks = S.breaks_from_values(np.asarray(segment_e_p95_kj, dtype=float), 5)
         out["profile_segments"] = (
             S.graduated_line_style("e_p95_kj", breaks, S.ramp_colors(S.ENERGY_RAMP, len(breaks) - 1), width_mm=1.4,
-                                   aliases=_station_aliases(seg.columns)),
+                                   aliases=_station_aliases(seg_cols)),
             S.graduated_sld("profile_segments", "e_p95_kj", breaks, S.ramp_colors(S.ENERGY_RAMP, len(breaks) - 1),
                             kind="line", size_mm=1.4),
-            "Kinetic energy P95 (kJ) between stations")
-    st = layers["stations"]
-    if len(st):
+            LAYER_DESCRIPTIONS["profile_segments"])
+    if n_rows.get("stations", 0):
         breaks = np.array([0.0, 0.01, 0.1, 0.3, 0.6, 1.0])
         out["stations"] = (
             S.graduated_point_style("reach_probability", breaks, S.ramp_colors(S.REACH_RAMP, len(breaks) - 1),
-                                    size_mm=2.2, aliases=_station_aliases(st.columns)),
+                                    size_mm=2.2, aliases=_station_aliases(columns.get("stations", []))),
             S.graduated_sld("stations", "reach_probability", breaks, S.ramp_colors(S.REACH_RAMP, len(breaks) - 1),
                             kind="point", size_mm=2.2),
-            "Reach probability (by count) at the stations")
-    out["profiles"] = (S.single_line_style("#3c3c3c", 0.5, aliases=PROFILE_ALIASES), "", "Fall lines and summaries")
+            LAYER_DESCRIPTIONS["stations"])
+    out["profiles"] = (S.single_line_style("#3c3c3c", 0.5, aliases=PROFILE_ALIASES), "",
+                       LAYER_DESCRIPTIONS["profiles"])
     stop_aliases = {"line_id": "Fall line", "mass_kg": "Mass (kg)", "volume_m3": "Volume (m3)",
                     "generation": "Fragment generation", "reason": "End reason", "chainage_m": "Chainage (m)",
                     "z_m": "z (m)", "n_impacts": "Impacts", "rock_mass": "Rock mass", "shape": "Shape"}
@@ -147,10 +212,10 @@ def _styles(layers) -> dict:
                "max_impacts": ("stopped by max impacts", "#fdae61"), "fines": ("fines", "#bababa")}
     out["stop_points"] = (S.categorized_point_style("reason", reasons, aliases=stop_aliases, size_mm=1.6),
                           S.categorized_sld("stop_points", "reason", reasons, size_mm=1.6),
-                          "Stopped blocks and fragments (sample)")
+                          LAYER_DESCRIPTIONS["stop_points"])
     stats = {"p50": ("runout P50", "#1a9641"), "p95": ("runout P95", "#fdae61"), "p99": ("runout P99", "#d7191c"),
              "max": ("runout max", "#7b3294")}
     out["runout_points"] = (S.categorized_point_style("statistic", stats, aliases={
         "line_id": "Fall line", "statistic": "Statistic", "weighting": "Weighting", "chainage_m": "Chainage (m)",
-        "z_m": "z (m)"}, size_mm=3.0), "", "Runout percentiles")
+        "z_m": "z (m)"}, size_mm=3.0), "", LAYER_DESCRIPTIONS["runout_points"])
     return out
