@@ -196,9 +196,11 @@ _REQUIRED_SECTIONS = ("run", "inputs", "scenario")
 #: The map styles colour the 95th percentile, so it must always be computed.
 REQUIRED_PERCENTILE = 95.0
 
-# Execution-only keys: the counter-based RNG keys every run by (seed, run index),
-# so where and on how many processes runs execute cannot change the results.
-_HASH_EXCLUDED = {("run", "workers"), ("run", "scheduler")}
+# Execution-only keys: the counter-based RNG keys every run by (seed, run index) and the
+# accumulators merge exactly, so where, on how many processes and in how large chunks runs
+# execute cannot change the results (tests/test_parallel.py). Leaving them out of the hash
+# also lets a run resume with other values of them.
+_HASH_EXCLUDED = {("run", "workers"), ("run", "scheduler"), ("run", "chunk_runs")}
 
 # Source-polygon attribute -> (scenario key, "mean" | "std" | None for plain values).
 SOURCE_ATTRIBUTES: dict[str, tuple[str, str | None]] = {

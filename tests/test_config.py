@@ -471,7 +471,7 @@ def test_hash_is_stable(project):
 def test_hash_ignores_where_runs_execute(project):
     data = full_config(project)
     h = parse_config(data, project).hash()
-    other = with_(data, "run", workers="auto")
+    other = with_(data, "run", workers="auto", chunk_runs=7)
     del other["run"]["scheduler"]
     assert parse_config(other, project).hash() == h
 
