@@ -14,8 +14,9 @@ own. Printed per run: wall time of ``run_pipeline``, fall lines per second,
 CPU time (main process and its reaped workers), the main process's peak RSS
 (VmHWM) and the sum of the workers' peaks (sampled from /proc every 0.1 s;
 VmHWM only grows, so the last sample is the peak up to the last 0.1 s), the
-time spent in the main process's serial phases (reading inputs, building and
-writing the GeoPackage) and the hypervisor steal time over the run (on a
+time of the main process's phases (``PipelineReport.timings``: reading the
+inputs, serial; writing the layers, on a thread that overlaps the simulation;
+the finish after the last line, serial) and the hypervisor steal time over the run (on a
 shared VM, stolen CPU makes wall times meaningless; the script says so).
 Then the speed-up from 1 worker to 2 (or to all cores), how memory behaves
 with 250 vs 1 000 lines, and a machine reference: the per-line work alone
@@ -137,21 +138,6 @@ def child(config: Path, workers: int, out: Path) -> None:
 
     from rockfrag_gis import pipeline
 
-    phases = {"prepare_s": 0.0, "finish_s": 0.0}
-
-    def timed(name, fn):
-        def wrapper(*a, **kw):
-            t = time.perf_counter()
-            try:
-                return fn(*a, **kw)
-            finally:
-                phases[name] += time.perf_counter() - t
-        return wrapper
-
-    # The serial phases of the main process: reading the inputs, and building + writing the GeoPackage.
-    pipeline.prepare = timed("prepare_s", pipeline.prepare)
-    pipeline._finish_run = timed("finish_s", pipeline._finish_run)
-
     peaks: dict[int, tuple[str, int]] = {}
     stop = threading.Event()
 
@@ -191,7 +177,10 @@ def child(config: Path, workers: int, out: Path) -> None:
         "steal_pct": 100.0 * (steal1 - steal0) / hz / max(wall * ncpu, 1e-9),
         # CPU used by other processes on the machine meanwhile (other users' jobs), of all cores.
         "others_pct": max(100.0 * ((busy1 - busy0) / hz - ours) / max(wall * ncpu, 1e-9), 0.0),
-        "gpkg_mb": report.geopackage.stat().st_size / 2**20, **phases,
+        "gpkg_mb": report.geopackage.stat().st_size / 2**20,
+        # The main process's phases (PipelineReport.timings): prepare_s and finish_s are serial;
+        # write_s is the background thread writing the layers while the lines run.
+        **{k: report.timings[k] for k in ("prepare_s", "write_s", "finish_s")},
         "children_maxrss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
     }))
 
@@ -265,7 +254,8 @@ def measure(config: Path, workers: int, out: Path, wait_quiet: float) -> dict:
 
 def _row(m: dict) -> str:
     return (f"{m['lines']:>5d} {m['workers']:>3d} {m['wall_s']:>8.1f} {m['lines'] / m['wall_s']:>8.1f} "
-            f"{m['cpu_main_s']:>7.1f} {m['cpu_workers_s']:>7.1f} {m['prepare_s']:>6.1f} {m['finish_s']:>6.1f} "
+            f"{m['cpu_main_s']:>7.1f} {m['cpu_workers_s']:>7.1f} {m['prepare_s']:>6.1f} {m['write_s']:>6.1f} "
+            f"{m['finish_s']:>6.1f} "
             f"{m['main_hwm_mb']:>8.0f} {m['workers_hwm_mb']:>8.0f} {m['steal_pct']:>5.0f}% {m['others_pct']:>5.0f}% "
             f"{m['load_before']:>5.2f}")
 
@@ -305,7 +295,7 @@ def main() -> None:
         measure(build_region(tmp / "warm", 10, 50), 1, tmp / "out-warm", 0)
         print(f"region {WIDTH_M / 1000:g} km x {HEIGHT_M / 1000:g} km, {args.runs} runs per fall line, "
               f"release_points = 1, figures off; {cores} cores; rockfrag_gis from {Path(__file__).parents[1]}")
-        print("lines wrk   wall_s  lines/s  cpu_main cpu_wrk prep_s  gpkg_s  main_MB  wrk_MB steal others  load")
+        print("lines wrk   wall_s  lines/s  cpu_main cpu_wrk prep_s write_s fin_s  main_MB  wrk_MB steal others  load")
         runs: dict = {}
         machine = []
         # Interleaved (1 worker, all cores, 1 worker, ...): the speed of a shared VM drifts over
@@ -322,8 +312,10 @@ def main() -> None:
                     runs.setdefault((lines, w), []).append(m)
                     print(_row(m), flush=True)
         print("(cpu_main: CPU s of the main process; cpu_wrk: of its worker processes; prep_s: reading the inputs "
-              "and building the profiles; gpkg_s: layers from the work folder + styles + GeoPackage, both serial "
-              "in the main process; MB: peak RSS, VmHWM, main process and the sum over workers; steal: CPU "
+              "and building the profiles, serial; write_s: the main process's background thread appending the "
+              "finished lines to the GeoPackage, overlapping the simulation; fin_s: from the last line to the "
+              "GeoPackage in place (last batch, styles, metadata, rename), serial; MB: peak RSS, VmHWM, main "
+              "process and the sum over workers; steal: CPU "
               "taken by the hypervisor during the run, of all cores; others: CPU used by other processes during "
               "the run, of all cores; load: 1-min load average before the run)")
         best = {k: min(v, key=lambda m: m["wall_s"]) for k, v in runs.items()}

@@ -119,6 +119,8 @@ def _print_run_summary(report) -> None:
     parts.append(f"{len(report.skipped)} skipped")
     where = f" on {report.backend}" if getattr(report, "backend", "") else ""
     print(f"{PROG}: wrote {os.fspath(report.geopackage)} ({', '.join(parts)}) in {report.seconds:.1f} s{where}")
+    if report.timings:
+        log.info("phases: %s", ", ".join(f"{k} {v:.1f}" for k, v in report.timings.items()))
     for line_id, why in report.skipped[:MAX_SKIPPED_SHOWN]:
         print(f"{PROG}: skipped fall line {line_id}: {' '.join(str(why).split())}")
     if len(report.skipped) > MAX_SKIPPED_SHOWN:
