@@ -39,6 +39,7 @@ the last line is the last batch, the metadata, the styles and the rename.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import functools
 import logging
 import math
@@ -485,6 +486,11 @@ def run_pipeline(config, out_path=None, overwrite: bool = False, workers=None, s
     return report
 
 
+def _without_inputs(task: FallLineTask) -> FallLineTask:
+    """The task without its profile and releases: enough to name it, commit it and report on it."""
+    return dataclasses.replace(task, profile=None, releases=())
+
+
 def _line_error(task: FallLineTask, fail: LineFailed) -> RockfragError:
     """The failure as an error of its own class whose message names the fall line."""
     err = fail.error
@@ -514,9 +520,22 @@ def _simulate(ex, config: PipelineConfig, prepared: PreparedRun, chash: str, wor
     """Run every line not in ``done`` on ``ex``, committing each as it finishes; returns the lines skipped here.
 
     Each committed line is handed to ``stream``, whose error (a full disk, say) stops the run.
+
+    A line's inputs (its profiles, tens of kB) are dropped here as soon as its
+    last job is submitted: from then on the executor holds them until the
+    result is back, so this process's memory does not grow with the number of
+    lines. ``prepared`` keeps every task's identity, not its profiles.
     """
     tasks = {t.index: t for t in prepared.tasks}
-    todo = [t for t in prepared.tasks if t.index not in done]
+    prepared.tasks = [_without_inputs(t) for t in prepared.tasks]
+    todo = [i for i in tasks if i not in done]
+
+    def release(index: int) -> None:
+        tasks[index] = _without_inputs(tasks[index])
+        prepared.profiles.pop(index, None)
+
+    for index in done:
+        release(index)
     ctx = LineContext(
         run_name=config.run.name, station_spacing_m=config.outputs.station_spacing_m,
         stop_cap=max(math.ceil(config.outputs.stop_points_max / len(prepared.tasks)), 0),
@@ -530,18 +549,21 @@ def _simulate(ex, config: PipelineConfig, prepared: PreparedRun, chash: str, wor
     finishing: collections.deque = collections.deque()
 
     def jobs():
-        for t in todo:
-            prof = prepared.profiles[t.index]
+        for index in todo:
+            t, prof = tasks[index], prepared.profiles[index]
             if t.n_runs <= chunk_runs:
-                yield ("line", t.index), line_job, (ctx, t, prof)
+                yield ("line", index), line_job, (ctx, t, prof)
+                release(index)
                 continue
-            split[t.index] = _Split()
+            split[index] = _Split()
             for run0 in range(0, t.n_runs, chunk_runs):
-                if t.index in failed:
+                if index in failed:
                     break
-                yield ("chunk", t.index, run0), chunk_job, (ctx, t, run0, min(chunk_runs, t.n_runs - run0))
+                yield ("chunk", index, run0), chunk_job, (ctx, t, run0, min(chunk_runs, t.n_runs - run0))
+            if index in failed:
+                release(index)
 
-    total_runs = sum(t.n_runs for t in todo)
+    total_runs = sum(tasks[i].n_runs for i in todo)
     desc = f"{config.run.name}: {len(todo)} fall lines" + (f" ({len(done)} resumed)" if done else "")
     bar = _progress(total_runs, progress, desc)
     n_done = n_skipped = 0
@@ -569,7 +591,8 @@ def _simulate(ex, config: PipelineConfig, prepared: PreparedRun, chash: str, wor
                     if index in failed:
                         continue  # another chunk of a line already reported
                     failed.add(index)
-                    split.pop(index, None)
+                    if split.pop(index, None) is not None and index in prepared.profiles:
+                        release(index)
                     err = _line_error(task, res)
                     if fail_fast or res.error is None:
                         if res.traceback:
@@ -597,6 +620,7 @@ def _simulate(ex, config: PipelineConfig, prepared: PreparedRun, chash: str, wor
                         finishing.append((("finish", index), finish_job,
                                           (ctx, task, prepared.profiles[index], g.acc, [g.pieces[k] for k in order],
                                            [g.run_tables[k] for k in order])))
+                        release(index)
                 else:  # LineDone
                     if key[0] == "line":
                         bar.update(res.n_runs)

@@ -259,7 +259,7 @@ class LayerStream:
     def __init__(self, writer: GeoPackageWriter, work: Path, tasks: list, crs, flush_rows: int | None = None):
         self.writer = writer
         self._work = work
-        self._tasks = list(tasks)
+        self._lines = [(t.index, t.line_id) for t in tasks]  # not the tasks: they hold the profiles
         self._crs = crs
         self._flush_rows = FLUSH_ROWS if flush_rows is None else flush_rows
         self._cv = threading.Condition()
@@ -312,27 +312,26 @@ class LayerStream:
 
     # ------------------------------------------------------------------ the thread
 
-    def _next_task(self):
+    def _next_line(self):
         with self._cv:
             while True:
                 if self._aborting:
                     return None
-                if self._next < len(self._tasks) and self._tasks[self._next].index in self._ready:
+                if self._next < len(self._lines) and self._lines[self._next][0] in self._ready:
                     self._next += 1
-                    return self._tasks[self._next - 1]
+                    return self._lines[self._next - 1]
                 if self._closing:
-                    if self._next < len(self._tasks):
-                        t = self._tasks[self._next]
-                        raise OutputError(f"fall line {t.line_id!r} was never committed to {self._work}; "
-                                          f"run again with --resume to redo it")
+                    if self._next < len(self._lines):
+                        raise OutputError(f"fall line {self._lines[self._next][1]!r} was never committed to "
+                                          f"{self._work}; run again with --resume to redo it")
                     return None
                 self._cv.wait()
 
     def _run(self) -> None:
         try:
-            while (task := self._next_task()) is not None:
+            while (line := self._next_line()) is not None:
                 t = time.perf_counter()
-                self._take(task)
+                self._take(*line)
                 if self._waiting_rows >= self._flush_rows:
                     self._flush(final=False)
                 self.seconds += time.perf_counter() - t
@@ -343,13 +342,13 @@ class LayerStream:
         except BaseException as exc:  # handed to the main thread by check() / finish()
             self._error = exc
 
-    def _take(self, task) -> None:
-        path = line_file(self._work, task.index)
+    def _take(self, index: int, line_id) -> None:
+        path = line_file(self._work, index)
         h = read_header(path)
         if h is None:
             raise OutputError(f"{path} is missing or damaged; run again with --resume to redo that fall line")
         if h["skipped"] is not None:
-            self.skipped.append((task.line_id, h["skipped"]))
+            self.skipped.append((line_id, h["skipped"]))
             return
         self.lines_written += 1
         if h["figure"]:
@@ -371,6 +370,7 @@ class LayerStream:
             self.columns.setdefault(name, list(frame.columns))
             self.n_rows[name] += len(frame)
             if name == "profile_segments" and "e_p95_kj" in frame:
-                self._segment_e.append(frame["e_p95_kj"].to_numpy(dtype=float))
+                # A copy: the column is a view into the batch's whole block of float columns.
+                self._segment_e.append(frame["e_p95_kj"].to_numpy(dtype=float, copy=True))
             self._parts[name] = []
         self._waiting_rows = 0
