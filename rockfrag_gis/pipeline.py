@@ -76,7 +76,6 @@ from .workfolder import (WORK_DIR_NAME, LayerStream, commit_line, manifest, open
 log = logging.getLogger(__name__)
 
 
-
 # --------------------------------------------------------------------------- job inputs and outputs
 
 
