@@ -46,9 +46,14 @@ REASONS = {"rest", "left_profile", "max_impacts", "fines"}
 
 
 def _settings(n):
-    # ROCKFRAG_FUZZ_EXAMPLES=500 pytest tests/test_fuzz.py: a longer hunt than the CI default.
+    # The suite's default is a fixed sample (derandomized): Hypothesis adapts each example to the
+    # previous ones, so the share of valid cases among 40 is not a binomial draw: a random start
+    # gave 1 valid case in 40 in one full-suite run, 16 to 22 in three runs of the test alone.
+    # A longer, random hunt:
+    #   ROCKFRAG_FUZZ_EXAMPLES=500 pytest tests/test_fuzz.py
+    hunt = "ROCKFRAG_FUZZ_EXAMPLES" in os.environ
     n = int(os.environ.get("ROCKFRAG_FUZZ_EXAMPLES", n))
-    return settings(max_examples=n, deadline=None, derandomize=False, database=None,
+    return settings(max_examples=n, deadline=None, derandomize=not hunt, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 
 
@@ -313,5 +318,5 @@ def test_pipeline_fuzz_random_gis_inputs():
 
     fuzz()
     print(dict(outcomes))
-    # About a third of the cases run (P(fewer than 2 of 40) < 1e-5): the output invariants are exercised.
+    # Both kinds occur, so the output invariants are exercised and so are the refusals.
     assert outcomes["ok"] >= 2 and outcomes["refused"] >= 2, outcomes
