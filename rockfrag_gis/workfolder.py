@@ -43,8 +43,9 @@ log = logging.getLogger(__name__)
 WORK_DIR_NAME = ".rockfrag-work"
 #: Version of the work-folder files; records of another format are redone, not read.
 WORK_FORMAT = 3
-#: The streamed GeoPackage is written whenever this many rows (all layers) are waiting: about 20 MB of
-#: frames at most, and few enough writes that their fixed cost (~20 ms each) stays small.
+#: The streamed GeoPackage is written whenever this many rows (all layers) are waiting: it bounds the
+#: rows held in memory, and keeps the writes few enough that their fixed cost (about 20 ms per append,
+#: measured on the stations layer) stays small beside the rows' own.
 FLUSH_ROWS = 25_000
 
 
