@@ -119,6 +119,14 @@ def _interrupt_before_writing(monkeypatch):
     monkeypatch.setattr(pipeline, "_finish_run", stop)
 
 
+def _interrupted_run(cfg, out, monkeypatch) -> None:
+    """A run of ``cfg`` into ``out`` that commits every line, then stops before the GeoPackage is written."""
+    with monkeypatch.context() as m:
+        _interrupt_before_writing(m)
+        with pytest.raises(Interrupted):
+            run_pipeline(cfg, out_path=out, workers=1)
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     report = run_pipeline(sample_config(n_runs=20), out_path=tmp_path_factory.mktemp("reference"), workers=1)
@@ -127,10 +135,7 @@ def reference(tmp_path_factory):
 
 def test_resume_reuses_committed_lines(reference, tmp_path, monkeypatch):
     cfg = sample_config(n_runs=20)
-    with monkeypatch.context() as m:
-        _interrupt_before_writing(m)
-        with pytest.raises(Interrupted):
-            run_pipeline(cfg, out_path=tmp_path, workers=1)
+    _interrupted_run(cfg, tmp_path, monkeypatch)
     assert len(list(work_folder(tmp_path, cfg).glob("line_*.pkl"))) == 9
     assert not (tmp_path / f"{NAME}.gpkg").exists()
     assert not list(tmp_path.glob(".*partial*"))  # the GeoPackage being streamed was discarded
@@ -153,10 +158,7 @@ def _must_not_run(arg):
 
 def test_resume_after_inputs_changed_starts_again(reference, tmp_path, monkeypatch, caplog):
     cfg = sample_config(n_runs=20)
-    with monkeypatch.context() as m:
-        _interrupt_before_writing(m)
-        with pytest.raises(Interrupted):
-            run_pipeline(cfg, out_path=tmp_path, workers=1)
+    _interrupted_run(cfg, tmp_path, monkeypatch)
     # As if the DEM file had been edited since: the config hash does not cover file contents.
     manifest = work_folder(tmp_path, cfg) / "manifest.json"
     m = json.loads(manifest.read_text())
@@ -171,10 +173,7 @@ def test_resume_after_inputs_changed_starts_again(reference, tmp_path, monkeypat
 
 def test_run_without_resume_discards_the_interrupted_lines(reference, tmp_path, monkeypatch, caplog):
     cfg = sample_config(n_runs=20)
-    with monkeypatch.context() as m:
-        _interrupt_before_writing(m)
-        with pytest.raises(Interrupted):
-            run_pipeline(cfg, out_path=tmp_path, workers=1)
+    _interrupted_run(cfg, tmp_path, monkeypatch)
     with caplog.at_level(logging.WARNING, logger="rockfrag_gis"):
         report = run_pipeline(cfg, out_path=tmp_path, workers=1)
     assert report.resumed_lines == 0 and "discarding 9 fall line(s)" in caplog.text
