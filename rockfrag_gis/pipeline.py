@@ -526,11 +526,12 @@ def _simulate(ex, config: PipelineConfig, prepared: PreparedRun, chash: str, wor
     lines. ``prepared`` keeps every task's identity, not its profiles.
     """
     tasks = {t.index: t for t in prepared.tasks}
-    prepared.tasks = [_without_inputs(t) for t in prepared.tasks]
+    light = {index: _without_inputs(t) for index, t in tasks.items()}
+    prepared.tasks = list(light.values())
     todo = [i for i in tasks if i not in done]
 
     def release(index: int) -> None:
-        tasks[index] = _without_inputs(tasks[index])
+        tasks[index] = light[index]
         prepared.profiles.pop(index, None)
 
     for index in done:
@@ -651,7 +652,7 @@ def _finish_run(config: PipelineConfig, prepared: PreparedRun, chash: str, sums:
         detail = "; ".join(f"{lid}: {why}" for lid, why in skipped)
         raise InputDataError(f"no fall line could be simulated ({detail})")
     # The energy classes are quantiles over every segment, so the styles are made once all are written.
-    styles = layer_styles(stream.columns, stream.n_rows, stream.segment_e_p95_kj())
+    styles = layer_styles(stream.writer.fields, stream.n_rows, stream.segment_e_p95_kj())
     ended = datetime.now(timezone.utc)
     metadata = _metadata(prepared, chash, sums, started, ended, resumed, n_lines, skipped)
     gpkg = stream.writer.commit(styles, metadata)

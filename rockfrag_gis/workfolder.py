@@ -239,7 +239,7 @@ class LayerStream:
     and the rows alone, so the file does not depend on when lines finished.
 
     Kept for the end of the run: the lines written and skipped, the figure
-    files, each layer's fields and row count, and ``e_p95_kj`` of every
+    files, each layer's row count (its fields are the writer's), and ``e_p95_kj`` of every
     profile segment (8 bytes each: the energy classes of the style are
     quantiles over all of them).
 
@@ -275,7 +275,6 @@ class LayerStream:
         self.lines_written = 0
         self.skipped: list[tuple[Any, str]] = []
         self.figures: list[str] = []
-        self.columns: dict[str, list] = {}
         self.n_rows = {name: 0 for name in LAYER_NAMES}
         self.seconds = 0.0  # this thread's time reading and writing
         self._thread = threading.Thread(target=self._run, name="rockfrag-geopackage", daemon=True)
@@ -364,11 +363,10 @@ class LayerStream:
     def _flush(self, final: bool) -> None:
         for name in LAYER_NAMES:
             parts = self._parts[name]
-            if not parts and not (final and name not in self.columns and name in self._empty):
+            if not parts and not (final and name not in self.writer.layers and name in self._empty):
                 continue
             frame = concat_rows(parts or [self._empty[name]], self._crs)
             self.writer.add(name, frame, LAYER_DESCRIPTIONS[name])
-            self.columns.setdefault(name, list(frame.columns))
             self.n_rows[name] += len(frame)
             if name == "profile_segments" and "e_p95_kj" in frame:
                 # A copy: the column is a view into the batch's whole block of float columns.

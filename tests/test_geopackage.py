@@ -553,6 +553,7 @@ def test_writer_in_pieces_equals_one_write(tmp_path, layers, style_map):
             for row in range(len(frame)):  # one row per piece: created by the first, appended after
                 w.add(name, frame.iloc[row:row + 1], style_map.get(name, ("", "", ""))[2])
         assert w.layers == list(layers)
+        assert w.fields == {name: list(frame.columns) for name, frame in layers.items()}
         assert not (tmp_path / "pieces.gpkg").exists()  # nothing at the target before commit
         pieces = w.commit(style_map, {"seed": 7})
     a, b = _read_all(whole), _read_all(pieces)

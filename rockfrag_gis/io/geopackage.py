@@ -464,6 +464,11 @@ class GeoPackageWriter:
         """Names of the layers written so far, in order."""
         return list(self._fields)
 
+    @property
+    def fields(self) -> dict[str, list]:
+        """Each layer written so far -> its columns, in order (a copy)."""
+        return {name: list(cols) for name, cols in self._fields.items()}
+
     @contextlib.contextmanager
     def _guard(self):
         if self._state != "open":
