@@ -55,6 +55,8 @@ from pathlib import Path
 CRS = "EPSG:32632"
 X0, Y0, CELL = 600_000.0, 5_200_000.0, 10.0
 WIDTH_M, HEIGHT_M = 2000.0, 1500.0
+# The block and model of every line (``--strength-mpa``, ``--smooth``), set once by main().
+SCENARIO = {"strength_mpa": 3.0, "smooth": False}
 
 
 # --------------------------------------------------------------------------- the region
@@ -105,6 +107,8 @@ def _synthetic_config(folder: Path, n_runs: int, figures) -> Path:
 
 def _config_text(name: str, inputs: str, n_runs: int, figures, extra_outputs: str = "", fall_lines: str = "") -> str:
     fig = f'"{figures}"' if isinstance(figures, str) else str(bool(figures)).lower()
+    sigma = SCENARIO["strength_mpa"]
+    model = "\n[model]\nroughness = false\n" if SCENARIO["smooth"] else ""
     return f"""[run]
 name = "{name}"
 n_runs = {n_runs}
@@ -120,8 +124,8 @@ release_points = 1
 [scenario]
 volume_m3 = {{ mean = 1.0, std = 0.3 }}
 rock_mass = "moderately_fractured"
-tensile_strength_mpa = {{ mean = 3.0, std = 0.5 }}
-
+tensile_strength_mpa = {{ mean = {sigma:g}, std = {sigma / 6:g} }}
+{model}
 [outputs]
 figures = {fig}
 {extra_outputs}"""
@@ -412,6 +416,11 @@ def main() -> None:
                     help="seconds to wait for a load average below 0.5 before each run (default 120)")
     ap.add_argument("--scaling-lines", type=int, default=150,
                     help="lines per process of the machine-scaling reference (default 150; 0 skips it)")
+    ap.add_argument("--strength-mpa", type=float, default=3.0,
+                    help="mean tensile strength of the blocks [MPa] (default 3; std a sixth of it)")
+    ap.add_argument("--smooth", action="store_true",
+                    help="the smooth model ([model] roughness = false): the kernel's cost of the issue's first "
+                         "measurements, where the per-line overhead weighs most")
     ap.add_argument("--child", metavar="CONFIG", help=argparse.SUPPRESS)
     ap.add_argument("--child-lines", metavar="CONFIG", help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, default=0, help=argparse.SUPPRESS)
@@ -426,6 +435,7 @@ def main() -> None:
 
     from rockfrag_gis.pipeline.executors import default_workers
 
+    SCENARIO.update(strength_mpa=args.strength_mpa, smooth=args.smooth)
     cores = default_workers()
     workers = args.workers or cores
     settings = [f.strip().lower() for f in args.figures.split(",") if f.strip()]
@@ -441,7 +451,8 @@ def main() -> None:
             configs = {f: build_region(tmp / f"r{args.lines}", args.lines, args.runs, figures=figs[f])
                        for f in settings}
             where = f"synthetic {WIDTH_M / 1000:g} km x {HEIGHT_M / 1000:g} km valley flank, {args.lines} fall lines"
-        print(f"{where}; {args.runs} runs per fall line, release_points = 1, moderately fractured blocks; "
+        print(f"{where}; {args.runs} runs per fall line, release_points = 1, moderately fractured blocks "
+              f"(tensile strength {args.strength_mpa:g} MPa), {'smooth' if args.smooth else 'rough'} model; "
               f"{workers} workers on {cores} cores; rockfrag_gis from {Path(__file__).parents[1]}")
         figures_table(configs, workers, args.repeat, tmp, args.wait_quiet)
         if args.scaling and not args.dem:

@@ -64,6 +64,10 @@ class SaturationWarning(UserWarning):
     """A statistic reached the top of its histogram: its percentiles there are the top, not measured."""
 
 
+class FinesWarning(UserWarning):
+    """Most of the released mass ended as fines: the blocks disintegrated, the few pieces left carry the statistics."""
+
+
 def suggest(name: str, allowed: Sequence[str]) -> str:
     """A ' (did you mean ...?)' hint for a near-miss categorical name, or ''."""
     close = difflib.get_close_matches(str(name), list(allowed), n=1, cutoff=0.5)

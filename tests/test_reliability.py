@@ -526,6 +526,50 @@ def test_speed_above_the_histogram_top_is_flagged_not_silently_pinned():
         simulate(*_api_case(), 20, seed=1)
 
 
+def test_blocks_ground_to_fines_are_flagged():
+    from rockfrag_gis import Block, Normal, Profile, Release, Substrate, simulate
+    from rockfrag_gis.errors import FinesWarning
+
+    # Weak, stiff blocks on long rough hard rock re-break at every impact until they are fines.
+    rock = Substrate(cor_n0=0.65, cor_t=0.85, friction_angle=8.0, youngs_modulus=50e9, roughness=Normal(0.15, 0.05))
+    slope = Profile([0.0, 300.0, 700.0, 900.0], [700.0, 400.0, 100.0, 90.0], rock)
+
+    def block(sigma_t_pa):
+        return Block(volume=1.0, rock_mass="moderately_fractured", tensile_strength=sigma_t_pa, youngs_modulus=50e9)
+
+    with pytest.warns(FinesWarning, match=r"^\d+ % of the released mass ended as fines") as record:
+        res = simulate(slope, block(3e6), Release(x=1.0, height=1.0), 50, seed=3)
+    pieces = res.pieces
+    share = pieces.loc[pieces["reason"] == "fines", "mass"].sum() / pieces.loc[pieces["generation"] == 0, "mass"].sum()
+    assert share > 0.5
+    assert str(record[0].message).startswith(f"{100 * share:.0f} %")
+    # In the pipeline the same sentence is a line's note (a warning and a run_metadata note).
+    assert res.fines_notes() == [str(record[0].message)]
+    with warnings.catch_warnings():  # strong blocks on the same slope say nothing
+        warnings.simplefilter("error", FinesWarning)
+        assert simulate(slope, block(20e6), Release(x=1.0, height=1.0), 50, seed=3).fines_notes() == []
+
+
+def test_pipeline_warns_about_lines_whose_blocks_are_ground_to_fines(project, caplog):
+    project.set("run", n_runs=40).set("scenario", rock_mass="moderately_fractured", tensile_strength_mpa=0.5)
+    from rockfrag_gis.errors import FinesWarning
+
+    with caplog.at_level("WARNING", logger="rockfrag_gis"), warnings.catch_warnings(record=True) as raised:
+        warnings.simplefilter("always")
+        report = run_pipeline(project.toml(), out_path=project.root / "out")
+    # Said per line id, not also as a Python warning by the memory pilot's runs.
+    assert not [w for w in raised if issubclass(w.category, FinesWarning)]
+    notes = [n for n in report.notes if "ended as fines" in n]
+    assert sorted(n.split(":")[0] for n in notes) == ["fall line 1", "fall line 2"]
+    assert all(n in caplog.text for n in notes)
+    # The share said is the one in the profiles layer.
+    profiles = pyogrio.read_dataframe(report.geopackage, layer="profiles")
+    profiles = profiles.sort_values("line_id")
+    for note, fines_kg, n_runs in zip(sorted(notes), profiles["fines_kg"], profiles["n_runs"]):
+        released_kg = n_runs * 2650.0  # the 1 m^3 block (std 0) x the default density
+        assert note.split(": ", 1)[1].startswith(f"{100 * fines_kg / released_kg:.0f} %")
+
+
 # =============================================================== 10. smaller
 
 

@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 
-from ..errors import ParameterError, ResourceError, SaturationWarning, SimulationError
+from ..errors import FinesWarning, ParameterError, ResourceError, SaturationWarning, SimulationError
 from .barriers import BarrierStats, can_alter_paths, pack_barriers
 from .params import Block, ModelOptions, Profile, Release
 from ..physics import engine, layout, tables
@@ -301,6 +301,8 @@ def simulate(profile: Profile, block: Block, release, n: int, seed: int, *, opti
             f"which reduces each fall line as it goes") from None
     for note in result.along.saturation():
         warnings.warn(note, SaturationWarning, stacklevel=2)
+    for note in result.fines_notes():
+        warnings.warn(note, FinesWarning, stacklevel=2)
     return result if keep_histograms else result.compact()
 
 

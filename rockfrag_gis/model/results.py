@@ -13,6 +13,9 @@ from ..physics import engine as E
 from ..physics.layout import REASON_FINES, REASON_FRAGMENTED, REASON_LEFT, REASON_MAX_IMPACTS, REASONS
 from .stats import AlongProfileStats, _qname, ecdf, ecdf_quantile, percentile, weighted_percentile
 
+# Above this share of the released mass ground to fines a result says so (SimulationResult.fines_notes).
+FINES_NOTE_SHARE = 0.5
+
 def piece_columns(pieces: np.ndarray) -> dict[str, np.ndarray]:
     """The kernel's float64 piece table as compact typed columns (56 bytes a piece)."""
     return {
@@ -160,6 +163,23 @@ class SimulationResult:
     @property
     def n_runs(self) -> int:
         return len(self.run_table)
+
+    def fines_notes(self, max_share: float = FINES_NOTE_SHARE) -> list[str]:
+        """One sentence when more than ``max_share`` of the released mass ended as fines, else nothing.
+
+        Fragments of weak rock re-break at nearly every impact on stiff ground (the
+        threshold speed of docs/model.md §4 does not depend on size) until they are
+        lighter than m_th: the runout and mass statistics then describe the few
+        pieces left, and the inputs (tensile strength, Young's moduli, V_th) deserve
+        a second look.
+        """
+        released = self.summary.get("released_mass_kg", 0.0)
+        share = self.summary.get("fines_kg", 0.0) / released if released > 0 else 0.0
+        if share <= max_share:
+            return []
+        return [f"{100 * share:.0f} % of the released mass ended as fines (pieces lighter than m_th): the blocks "
+                f"disintegrate, so its runout and mass figures describe the few pieces left; check the tensile "
+                f"strength and the Young's moduli of block and ground (docs/model.md §4)"]
 
     def blocks(self) -> pd.DataFrame:
         """Stopped blocks and fragments, without the fines rows."""

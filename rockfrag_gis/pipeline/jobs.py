@@ -102,7 +102,7 @@ class LineDone:
     layers: list
     figure_png: bytes | None
     truncation: dict | None = None  # share_runs_left, share_mass_left, extended_m of a truncated line
-    notes: list = field(default_factory=list)  # statistics pinned at a histogram's top (SaturationWarning)
+    notes: list = field(default_factory=list)  # SaturationWarning and FinesWarning sentences
     kernel_s: float = 0.0  # seconds in the compiled kernel (for PipelineReport.timings)
     job_s: float = 0.0     # seconds of the whole job on the worker
 
@@ -204,7 +204,7 @@ def finish_line(ctx: LineContext, task: FallLineTask, prof, prob, acc, pieces: l
     s = outcome.summary
     trunc = ({k: s[k] for k in ("share_runs_left", "share_mass_left", "extended_m")} if s["truncated"] else None)
     return LineDone(index=task.index, line_id=task.line_id, n_runs=task.n_runs, layers=blobs, figure_png=png,
-                    truncation=trunc, notes=result.along.saturation())
+                    truncation=trunc, notes=result.along.saturation() + result.fines_notes())
 
 
 def reduce_line(task: FallLineTask, chunks: list[ChunkOutput]) -> SimulationResult:

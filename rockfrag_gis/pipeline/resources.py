@@ -23,9 +23,10 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 
-from ..errors import ResourceError
+from ..errors import FinesWarning, ResourceError, SaturationWarning
 from ..model.stats import accumulator_bytes
 
 __all__ = ["Estimate", "pilot_task", "pilot_job", "estimate", "check_resources", "check_run", "available_bytes"]
@@ -114,13 +115,17 @@ def pilot_job(task) -> tuple[float, float]:
     # On the line's own grid when it is small (the collectors cost as much time as the physics), else on one.
     small = accumulator_bytes(int(length / task.grid_step_m) + 1) <= PILOT_GRID_MAX_B
     args = dict(options=task.options, grid_step_m=task.grid_step_m if small else length)
-    try:
-        # One run first, untimed: it loads the compiled kernel.
-        simulate(task.profile, task.block, list(task.releases), 1, task.seed, **args)
-        t = time.perf_counter()
-        res = simulate(task.profile, task.block, list(task.releases), n, task.seed, chunk_runs=n, **args)
-    except Exception:  # reported by the line's own job
-        return 1.0, float("nan")
+    with warnings.catch_warnings():
+        # What the pilot's runs would warn about, the line's own job says (once, by line id).
+        for category in (FinesWarning, SaturationWarning):
+            warnings.simplefilter("ignore", category)
+        try:
+            # One run first, untimed: it loads the compiled kernel.
+            simulate(task.profile, task.block, list(task.releases), 1, task.seed, **args)
+            t = time.perf_counter()
+            res = simulate(task.profile, task.block, list(task.releases), n, task.seed, chunk_runs=n, **args)
+        except Exception:  # reported by the line's own job
+            return 1.0, float("nan")
     return len(res.pieces) / n, (time.perf_counter() - t) / n
 
 
