@@ -21,10 +21,15 @@ import resource
 import subprocess
 import sys
 import time
+import warnings
 
 import numpy as np
 
 import rockfrag_gis as rf
+from rockfrag_gis.errors import FinesWarning
+
+# The rough fragmenting block disintegrates (docs/model.md §11): its fines share is printed instead.
+warnings.simplefilter("ignore", FinesWarning)
 
 SUB = rf.Substrate(cor_n0=rf.Normal(0.4, 0.04), cor_t=rf.Normal(0.8, 0.04), friction_angle=rf.Normal(30, 2))
 SUB_ROUGH = SUB.replace(friction_angle=rf.Normal(10, 2), roughness=rf.Normal(0.2, 0.07))
@@ -63,6 +68,7 @@ def speed(name: str, n: int, repeats: int = 5) -> dict:
     return {"case": name, "n": n, "seconds": best, "trajectories_per_s": n / best,
             "trajectories_per_cpu_s": n / best_cpu,
             "pieces_per_run": res.summary["pieces_per_run"], "fraction_fragmented": res.summary["fraction_fragmented"],
+            "fines_share": res.summary["fines_share"],
             "runout_p50_m": res.summary["runout_p50_m"]}
 
 
@@ -125,7 +131,8 @@ def main() -> None:
         print(f"  {name:12s} N={s['n']:>9,d}  {s['trajectories_per_s']:>10,.0f} trajectories/s wall, "
               f"{s['trajectories_per_cpu_s']:>10,.0f} per CPU-second  "
               f"({s['seconds']:.2f} s; {s['pieces_per_run']:.2f} pieces/run, "
-              f"{100 * s['fraction_fragmented']:.0f} % fragmented, runout P50 {s['runout_p50_m']:.1f} m; "
+              f"{100 * s['fraction_fragmented']:.0f} % fragmented, {100 * s['fines_share']:.0f} % of the mass "
+              f"fines, runout P50 {s['runout_p50_m']:.1f} m; "
               f"{contacts_per_trajectory(name, 2000 if name != 'rough frag.' else 200):.1f} contacts/trajectory)")
     for name in ("unbreakable", "rough unbr."):
         k = kernel_speed(name, n_speed)

@@ -107,3 +107,13 @@ def test_default_collector_spacing_follows_the_profile_length():
     assert res.along.x_m.size == 4001 and res.along.x_m[1] == 0.5
     # The benchmark profile keeps its 1 m collectors.
     assert rf.simulate(PROFILE, rf.Block(1.0), RELEASE, 2, seed=1).along.x_m.size == 201
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 1000, 4321])
+def test_runout_percentiles_from_one_partition_are_the_bits_of_one_call_each(n):
+    from rockfrag_gis.model.stats import percentile, percentiles
+
+    v = np.random.default_rng(n).lognormal(3.0, 2.0, n)
+    qs = (50.0, 95.0, 99.0, 5.0, 12.5)
+    assert percentiles(v, qs) == [float(np.percentile(v, q)) for q in qs] == [percentile(v, q) for q in qs]
+    assert all(np.isnan(percentiles(np.empty(0), qs)))

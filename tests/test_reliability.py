@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import json
 import os
 import shutil
 import subprocess
@@ -25,7 +24,6 @@ from rockfrag_gis.errors import ConfigError, OutputError, RockfragError
 from rockfrag_gis.pipeline import jobs
 from rockfrag_gis.pipeline import run as pipeline
 from rockfrag_gis.pipeline.checks import check_output
-from rockfrag_gis.pipeline.config import parse_config
 from rockfrag_gis.pipeline.run import WORK_DIR_NAME, run_pipeline
 
 from test_input_errors import Project
@@ -565,9 +563,11 @@ def test_pipeline_warns_about_lines_whose_blocks_are_ground_to_fines(project, ca
     # The share said is the one in the profiles layer.
     profiles = pyogrio.read_dataframe(report.geopackage, layer="profiles")
     profiles = profiles.sort_values("line_id")
-    for note, fines_kg, n_runs in zip(sorted(notes), profiles["fines_kg"], profiles["n_runs"]):
+    for note, fines_kg, share, n_runs in zip(sorted(notes), profiles["fines_kg"], profiles["fines_share"],
+                                             profiles["n_runs"]):
         released_kg = n_runs * 2650.0  # the 1 m^3 block (std 0) x the default density
-        assert note.split(": ", 1)[1].startswith(f"{100 * fines_kg / released_kg:.0f} %")
+        assert share == pytest.approx(fines_kg / released_kg, rel=1e-12)
+        assert note.split(": ", 1)[1].startswith(f"{100 * share:.0f} %")
 
 
 # =============================================================== 10. smaller

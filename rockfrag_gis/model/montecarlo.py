@@ -306,11 +306,16 @@ def simulate(profile: Profile, block: Block, release, n: int, seed: int, *, opti
     return result if keep_histograms else result.compact()
 
 
+_GRID_ALWAYS_FITS_B = 64 * 2**20  # 800 collectors: histograms any machine that runs Python holds
+
+
 def _check_grid_fits(n_collectors: int, grid_step_m: float) -> None:
     """Refuse a collector grid whose histograms would not fit in the memory available now."""
+    need = accumulator_bytes(n_collectors)
+    if need <= _GRID_ALWAYS_FITS_B:  # asking the system costs more than a small simulation
+        return
     import psutil
 
-    need = accumulator_bytes(n_collectors)
     available = psutil.virtual_memory().available
     if need > 0.8 * available:
         raise ResourceError(

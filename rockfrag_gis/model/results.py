@@ -11,7 +11,11 @@ import pandas as pd
 from .params import ROCK_MASSES
 from ..physics import engine as E
 from ..physics.layout import REASON_FINES, REASON_FRAGMENTED, REASON_LEFT, REASON_MAX_IMPACTS, REASONS
-from .stats import AlongProfileStats, _qname, ecdf, ecdf_quantile, percentile, weighted_percentile
+from .stats import AlongProfileStats, _qname, ecdf, ecdf_quantile, percentile, percentiles, weighted_percentile
+
+# Built once: validating the categories anew costs more than the rest of a small frame.
+_ROCK_MASS_DTYPE = pd.CategoricalDtype(list(ROCK_MASSES))
+_REASON_DTYPE = pd.CategoricalDtype(list(REASONS))
 
 # Above this share of the released mass ground to fines a result says so (SimulationResult.fines_notes).
 FINES_NOTE_SHARE = 0.5
@@ -36,8 +40,8 @@ def piece_columns(pieces: np.ndarray) -> dict[str, np.ndarray]:
 def pieces_frame(columns: dict[str, np.ndarray]) -> pd.DataFrame:
     """Typed piece columns as a DataFrame with named categories."""
     cols = dict(columns)
-    cols["rock_mass"] = pd.Categorical.from_codes(cols["rock_mass"], categories=list(ROCK_MASSES))
-    cols["reason"] = pd.Categorical.from_codes(cols["reason"], categories=list(REASONS))
+    cols["rock_mass"] = pd.Categorical.from_codes(cols["rock_mass"], dtype=_ROCK_MASS_DTYPE)
+    cols["reason"] = pd.Categorical.from_codes(cols["reason"], dtype=_REASON_DTYPE)
     return pd.DataFrame(cols, copy=False)
 
 
@@ -173,8 +177,7 @@ class SimulationResult:
         pieces left, and the inputs (tensile strength, Young's moduli, V_th) deserve
         a second look.
         """
-        released = self.summary.get("released_mass_kg", 0.0)
-        share = self.summary.get("fines_kg", 0.0) / released if released > 0 else 0.0
+        share = self.summary["fines_share"]
         if share <= max_share:
             return []
         return [f"{100 * share:.0f} % of the released mass ended as fines (pieces lighter than m_th): the blocks "
@@ -213,8 +216,8 @@ class SimulationResult:
         bx = x[keep]
         n = max(self.n_runs, 1)
         s = {"n_runs": self.n_runs, "seed": self.seed}
-        for q in self.percentiles:
-            s[f"runout_p{_qname(q)}_m"] = percentile(bx, q)
+        for q, value in zip(self.percentiles, percentiles(bx, self.percentiles)):
+            s[f"runout_p{_qname(q)}_m"] = value
         xs_mass, F_mass = ecdf(x, mass)
         for q in self.percentiles:
             s[f"runout_mass_p{_qname(q)}_m"] = ecdf_quantile(xs_mass, F_mass, q)
@@ -226,6 +229,7 @@ class SimulationResult:
         s["pieces_per_run"] = float(np.count_nonzero(keep) / n)
         s["fines_kg"] = float(mass[~keep].sum())
         s["released_mass_kg"] = float(rt["released_mass_kg"].to_numpy().sum())
+        s["fines_share"] = s["fines_kg"] / s["released_mass_kg"] if s["released_mass_kg"] > 0 else 0.0
         s["n_left_profile"] = int(np.count_nonzero(reason == REASON_LEFT))
         s["n_max_impacts"] = int(np.count_nonzero(reason == REASON_MAX_IMPACTS))
         s["energy_guard_count"] = int(rt["energy_guard"].to_numpy().sum())

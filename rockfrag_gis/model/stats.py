@@ -67,6 +67,14 @@ def percentile(values, q) -> float:
     return float(np.percentile(v, q)) if v.size else float("nan")
 
 
+def percentiles(values, qs) -> list[float]:
+    """:func:`percentile` at each of ``qs``, from one partition of ``values`` (the same numbers)."""
+    v = np.asarray(values, dtype=np.float64)
+    if not v.size:
+        return [float("nan")] * len(qs)
+    return [float(p) for p in np.percentile(v, np.asarray(qs, dtype=np.float64))]
+
+
 @dataclass(frozen=True)
 class Grid:
     """The collectors: vertical planes at ``x0_m + k * step_m`` along the profile."""
