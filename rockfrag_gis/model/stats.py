@@ -72,7 +72,7 @@ def percentiles(values, qs) -> list[float]:
     v = np.asarray(values, dtype=np.float64)
     if not v.size:
         return [float("nan")] * len(qs)
-    return [float(p) for p in np.percentile(v, np.asarray(qs, dtype=np.float64))]
+    return [float(p) for p in np.percentile(v, list(qs))]
 
 
 @dataclass(frozen=True)
