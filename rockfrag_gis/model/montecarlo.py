@@ -333,6 +333,8 @@ def replay(profile: Profile, block: Block, release, seed: int, run_index: int, *
     pieces and stops are identical.
     """
     run_index = _check_int("run_index", run_index, 0)
-    res = simulate(profile, block, release, 1, seed, options=options, contact_log=True, run_offset=run_index,
-                   barriers=barriers, piece_streams=piece_streams)
-    return res
+    with warnings.catch_warnings():
+        # One run's fines are in its stops; the warning is about a line's runs, said by simulate().
+        warnings.simplefilter("ignore", FinesWarning)
+        return simulate(profile, block, release, 1, seed, options=options, contact_log=True, run_offset=run_index,
+                        barriers=barriers, piece_streams=piece_streams)

@@ -20,6 +20,7 @@ _REASON_DTYPE = pd.CategoricalDtype(list(REASONS))
 # Above this share of the released mass ground to fines a result says so (SimulationResult.fines_notes).
 FINES_NOTE_SHARE = 0.5
 
+
 def piece_columns(pieces: np.ndarray) -> dict[str, np.ndarray]:
     """The kernel's float64 piece table as compact typed columns (56 bytes a piece)."""
     return {
