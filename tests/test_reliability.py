@@ -550,12 +550,13 @@ def test_blocks_ground_to_fines_are_flagged():
 
 def test_pipeline_warns_about_lines_whose_blocks_are_ground_to_fines(project, caplog):
     project.set("run", n_runs=40).set("scenario", rock_mass="moderately_fractured", tensile_strength_mpa=0.5)
+    project.set("outputs", figures=True)  # the figures re-run a few runs: they must not warn again
     from rockfrag_gis.errors import FinesWarning
 
     with caplog.at_level("WARNING", logger="rockfrag_gis"), warnings.catch_warnings(record=True) as raised:
         warnings.simplefilter("always")
         report = run_pipeline(project.toml(), out_path=project.root / "out")
-    # Said per line id, not also as a Python warning by the memory pilot's runs.
+    # Said per line id, not also as a Python warning by the memory pilot's or the figures' runs.
     assert not [w for w in raised if issubclass(w.category, FinesWarning)]
     notes = [n for n in report.notes if "ended as fines" in n]
     assert sorted(n.split(":")[0] for n in notes) == ["fall line 1", "fall line 2"]

@@ -17,7 +17,8 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 
-from ..errors import FinesWarning, ParameterError, ResourceError, SaturationWarning, SimulationError
+from ..errors import (FinesWarning, ParameterError, ResourceError, SaturationWarning, SimulationError,
+                      warnings_ignored)
 from .barriers import BarrierStats, can_alter_paths, pack_barriers
 from .params import Block, ModelOptions, Profile, Release
 from ..physics import engine, layout, tables
@@ -333,8 +334,6 @@ def replay(profile: Profile, block: Block, release, seed: int, run_index: int, *
     pieces and stops are identical.
     """
     run_index = _check_int("run_index", run_index, 0)
-    with warnings.catch_warnings():
-        # One run's fines are in its stops; the warning is about a line's runs, said by simulate().
-        warnings.simplefilter("ignore", FinesWarning)
+    with warnings_ignored(FinesWarning):  # one run's fines are in its stops; the line's runs warn
         return simulate(profile, block, release, 1, seed, options=options, contact_log=True, run_offset=run_index,
                         barriers=barriers, piece_streams=piece_streams)

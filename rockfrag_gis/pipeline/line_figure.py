@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import InputDataError, OutputError
+from ..errors import FinesWarning, InputDataError, OutputError, SaturationWarning, warnings_ignored
 from .figures import FallLineData, FallLineRenderer
 
 __all__ = ["FIGURE_DPI", "figure_name", "figure_title", "trajectory_sample", "line_figure_data",
@@ -68,9 +68,10 @@ def trajectory_sample(task, n_trajectories: int) -> list:
         return []
     # One collector is enough: the collectors record, they change no trajectory.
     length = float(task.profile.x[-1] - task.profile.x[0])
-    sample = simulate(task.profile, task.block, list(task.releases), n, task.seed, options=task.options,
-                      grid_step_m=max(length, 1.0), grid_x0_m=0.0, contact_log=True,
-                      barriers=getattr(task, "barriers", ()))
+    with warnings_ignored(FinesWarning, SaturationWarning):  # the line's own runs warn, by line id
+        sample = simulate(task.profile, task.block, list(task.releases), n, task.seed, options=task.options,
+                          grid_step_m=max(length, 1.0), grid_x0_m=0.0, contact_log=True,
+                          barriers=getattr(task, "barriers", ()))
     return trajectory_paths(sample.contacts, task.options.gravity_mps2)
 
 

@@ -23,10 +23,9 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from dataclasses import dataclass
 
-from ..errors import FinesWarning, ResourceError, SaturationWarning
+from ..errors import FinesWarning, ResourceError, SaturationWarning, warnings_ignored
 from ..model.stats import accumulator_bytes
 
 __all__ = ["Estimate", "pilot_task", "pilot_job", "estimate", "check_resources", "check_run", "available_bytes"]
@@ -115,10 +114,8 @@ def pilot_job(task) -> tuple[float, float]:
     # On the line's own grid when it is small (the collectors cost as much time as the physics), else on one.
     small = accumulator_bytes(int(length / task.grid_step_m) + 1) <= PILOT_GRID_MAX_B
     args = dict(options=task.options, grid_step_m=task.grid_step_m if small else length)
-    with warnings.catch_warnings():
-        # What the pilot's runs would warn about, the line's own job says (once, by line id).
-        for category in (FinesWarning, SaturationWarning):
-            warnings.simplefilter("ignore", category)
+    # What the pilot's runs would warn about, the line's own job says (once, by line id).
+    with warnings_ignored(FinesWarning, SaturationWarning):
         try:
             # One run first, untimed: it loads the compiled kernel.
             simulate(task.profile, task.block, list(task.releases), 1, task.seed, **args)
