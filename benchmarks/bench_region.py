@@ -13,7 +13,10 @@ Two regions:
   traces them, ``trace_spacing_m = 50``).
 
 Every line has one release point and 1 000 runs of a moderately fractured
-1 m^3 block, ``hard_rock`` ground. Each ``outputs.figures`` setting (false,
+1 m^3 block (tensile strength 3 MPa, ``--strength-mpa``), ``hard_rock`` ground,
+the default (rough) model or the smooth one (``--smooth``). Such weak blocks
+disintegrate on rough ground (docs/model.md §11) and cost several times what
+12 MPa blocks cost. Each ``outputs.figures`` setting (false,
 "auto", true by default) runs the same region in its own subprocess, in
 interleaved rounds (``--repeat``). Printed per run: wall time, lines per
 second and per second per core, and per line the seconds in the compiled
@@ -32,6 +35,7 @@ which bounds the pipeline's speed-up). Prints figures; asserts nothing.
     python benchmarks/bench_region.py --lines 200                 # synthetic: figures false, auto, true
     python benchmarks/bench_region.py --dem DEM.tif --lines 100   # a real DEM, lines traced by the pipeline
     python benchmarks/bench_region.py --scaling --repeat 2        # + 1 worker vs all cores, memory (synthetic)
+    python benchmarks/bench_region.py --dem DEM.tif --lines 100 --strength-mpa 12   # blocks that do not disintegrate
 
 Measure on a quiet machine: the script prints the load average before each
 run and waits (``--wait-quiet`` seconds, default 120) for it to drop below
