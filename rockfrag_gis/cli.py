@@ -129,6 +129,8 @@ def _print_run_summary(report) -> None:
 
     for line_id, share_runs, _, added in getattr(report, "truncated", []):
         print(f"{PROG}: warning: {truncation_warning(line_id, share_runs, added)}", file=sys.stderr)
+    for note in getattr(report, "line_notes", []):
+        print(f"{PROG}: warning: {note}", file=sys.stderr)
     if len(report.skipped) > MAX_SKIPPED_SHOWN:
         print(f"{PROG}: ... and {len(report.skipped) - MAX_SKIPPED_SHOWN} more skipped fall lines "
               f"(run_metadata skipped_detail lists them all)")
@@ -382,15 +384,15 @@ def _setup_logging(verbosity: int) -> None:
         handler = _StderrHandler()
         handler.setFormatter(logging.Formatter(f"{PROG}: %(levelname)s: %(name)s: %(message)s"))
         logger.addHandler(handler)
-    for f in [f for f in handler.filters if f is _not_a_skipped_line]:
+    for f in [f for f in handler.filters if f is _not_listed_by_the_command]:
         handler.removeFilter(f)
     if verbosity <= 0:
-        handler.addFilter(_not_a_skipped_line)
+        handler.addFilter(_not_listed_by_the_command)
 
 
-def _not_a_skipped_line(record: logging.LogRecord) -> bool:
-    """Drop the log line of a skipped fall line: the command lists each one itself (without -v)."""
-    return not getattr(record, "rockfrag_skipped_line", False)
+def _not_listed_by_the_command(record: logging.LogRecord) -> bool:
+    """Drop the log line of a skipped fall line or of a line's note: the command lists each itself (without -v)."""
+    return not (getattr(record, "rockfrag_skipped_line", False) or getattr(record, "rockfrag_line_note", False))
 
 
 #: Loggers of the Dask stack: when a scheduler dies they log tracebacks before our one-line error.

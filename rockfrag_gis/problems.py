@@ -19,7 +19,8 @@ from typing import Any, Callable
 
 from .errors import CRSError, InputDataError, RockfragError
 
-__all__ = ["InputValidationError", "InputValidationCRSError", "ProblemCollector", "problems_of", "SKIPPED_LINE"]
+__all__ = ["InputValidationError", "InputValidationCRSError", "ProblemCollector", "problems_of", "SKIPPED_LINE",
+           "LINE_NOTE"]
 
 
 class InputValidationError(InputDataError):
@@ -136,3 +137,7 @@ class ProblemCollector:
 #: ``extra`` of the log record of a skipped fall line: the command line lists the skipped lines
 #: itself at the end, so its log handler drops these (they would show each line twice).
 SKIPPED_LINE = {"rockfrag_skipped_line": True}
+
+#: ``extra`` of the log record of a finished fall line's note (FinesWarning, SaturationWarning):
+#: the command line prints them at the end, after the run's summary line, as warnings.
+LINE_NOTE = {"rockfrag_line_note": True}

@@ -560,6 +560,7 @@ def test_pipeline_warns_about_lines_whose_blocks_are_ground_to_fines(project, ca
     assert not [w for w in raised if issubclass(w.category, FinesWarning)]
     notes = [n for n in report.notes if "ended as fines" in n]
     assert sorted(n.split(":")[0] for n in notes) == ["fall line 1", "fall line 2"]
+    assert report.line_notes == sorted(notes)  # in line order, whatever order the lines finished in
     assert all(n in caplog.text for n in notes)
     # The share said is the one in the profiles layer.
     profiles = pyogrio.read_dataframe(report.geopackage, layer="profiles")
@@ -569,6 +570,19 @@ def test_pipeline_warns_about_lines_whose_blocks_are_ground_to_fines(project, ca
         released_kg = n_runs * 2650.0  # the 1 m^3 block (std 0) x the default density
         assert share == pytest.approx(fines_kg / released_kg, rel=1e-12)
         assert note.split(": ", 1)[1].startswith(f"{100 * share:.0f} %")
+
+
+def test_cli_prints_each_disintegrating_line_once_after_the_summary(project, capsys):
+    from rockfrag_gis.cli import main
+
+    project.set("run", n_runs=40).set("scenario", rock_mass="moderately_fractured", tensile_strength_mpa=0.5)
+    assert main(["run", str(project.toml()), "--out", str(project.root / "out")]) == 0
+    captured = capsys.readouterr()
+    err = captured.err.splitlines()
+    fines = [ln for ln in err if "ended as fines" in ln]
+    assert [ln.split(":")[:3] for ln in fines] == [["rockfrag", " warning", " fall line 1"],
+                                                    ["rockfrag", " warning", " fall line 2"]]
+    assert "rockfrag: wrote" in captured.out
 
 
 # =============================================================== 10. smaller

@@ -181,9 +181,9 @@ class SimulationResult:
         share = self.summary["fines_share"]
         if share <= max_share:
             return []
-        return [f"{100 * share:.0f} % of the released mass ended as fines (pieces lighter than m_th): the blocks "
-                f"disintegrate, so its runout and mass figures describe the few pieces left; check the tensile "
-                f"strength and the Young's moduli of block and ground (docs/model.md §4)"]
+        return [f"{100 * share:.0f} % of the released mass ended as fines (pieces under m_th): the blocks "
+                f"disintegrate, and the runout and mass figures describe the few pieces left; check the tensile "
+                f"strength and the Young's moduli (docs/model.md §11)"]
 
     def blocks(self) -> pd.DataFrame:
         """Stopped blocks and fragments, without the fines rows."""

@@ -56,7 +56,7 @@ from typing import Any
 from .._version import __version__
 from .config import PipelineConfig, load_config
 from ..errors import OutputError, RockfragError
-from ..problems import SKIPPED_LINE
+from ..problems import LINE_NOTE, SKIPPED_LINE
 from .executors import ExecutionError, WorkerTraceback, open_executor
 from .io.files import make_output_dir
 from .io.geopackage import GeoPackageWriter
@@ -109,6 +109,7 @@ class PipelineReport:
     map_files: dict = field(default_factory=dict)  # rasters and QGIS project beside the GeoPackage
     timings: dict = field(default_factory=dict)
     truncated: list = field(default_factory=list)  # (line id, share of runs, share of mass, extended_m)
+    line_notes: list = field(default_factory=list)  # "fall line <id>: ..." warnings of finished lines (in notes too)
 
 
 @dataclass
@@ -434,8 +435,9 @@ class _LineRun:
             write_atomic(self.work / figure, lambda f, b=res.figure_png: f.write(b))
         commit_line(self.work, task, blobs=res.layers, figure=figure, truncation=res.truncation)
         for note in res.notes:
-            log.warning("fall line %r: %s", task.line_id, note)
+            log.warning("fall line %r: %s", task.line_id, note, extra=LINE_NOTE)
             self.prepared.notes.append(f"fall line {task.line_id!r}: {note}")
+            self.prepared.line_notes.append((index, self.prepared.notes[-1]))
         remove_chunks(self.work, index)
         self.stream.committed((index,))
         self.secs["commit_s"] += time.perf_counter() - t_commit
@@ -552,7 +554,7 @@ def _finish_run(config: PipelineConfig, prepared: PreparedRun, chash: str, sums:
     remove_old_work(gpkg, work)
     return PipelineReport(geopackage=gpkg, figures=paths, n_lines=n_lines, skipped=skipped, resumed_lines=resumed,
                           config_hash=chash, seconds=time.time() - t0, notes=prepared.notes, overview_map=overview,
-                          map_files=map_files)
+                          map_files=map_files, line_notes=[n for _, n in sorted(prepared.line_notes, key=lambda t: t[0])])
 
 
 def _write_overview(config: PipelineConfig, prepared: PreparedRun, gpkg: Path, folder: Path) -> Path:
