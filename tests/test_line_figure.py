@@ -124,3 +124,11 @@ def test_config_checks_of_the_figure_keys(tmp_path):
         with pytest.raises(ConfigError) as info:
             load_config(path)
         assert any(word in p for p in info.value.problems), info.value.problems
+
+
+def test_title_says_when_the_blocks_disintegrated():
+    from rockfrag_gis.pipeline.line_figure import figure_title
+
+    plain = figure_title("run", 4, 2, 1000, 1.0, 0.07)
+    assert plain == "run - fall line 4 (source 2): 1000 runs, 100 % fragmented"
+    assert figure_title("run", 4, 2, 1000, 1.0, 0.994) == plain + ", 99 % fines"

@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import FinesWarning, InputDataError, OutputError, SaturationWarning, warnings_ignored
+from ..model.results import FINES_NOTE_SHARE
 from .figures import FallLineData, FallLineRenderer
 
 __all__ = ["FIGURE_DPI", "figure_name", "figure_title", "trajectory_sample", "line_figure_data",
@@ -53,9 +54,14 @@ def figure_name(run_name: str, line_id) -> str:
     return f"{run_name}_line_{safe}.png"
 
 
-def figure_title(run_name: str, line_id, source_id, n_runs: int, fraction_fragmented: float) -> str:
-    return (f"{run_name} - fall line {line_id} (source {source_id}): {int(n_runs)} runs, "
-            f"{100 * float(fraction_fragmented):.0f} % fragmented")
+def figure_title(run_name: str, line_id, source_id, n_runs: int, fraction_fragmented: float,
+                 fines_share: float = 0.0) -> str:
+    """The figure's title; it says so when the blocks disintegrated (a FinesWarning line)."""
+    title = (f"{run_name} - fall line {line_id} (source {source_id}): {int(n_runs)} runs, "
+             f"{100 * float(fraction_fragmented):.0f} % fragmented")
+    if float(fines_share) > FINES_NOTE_SHARE:
+        title += f", {100 * float(fines_share):.0f} % fines"  # of the released mass; short: the title is one line
+    return title
 
 
 def trajectory_sample(task, n_trajectories: int) -> list:
@@ -145,7 +151,8 @@ def line_figure_data(title: str, profile, paths, stations: pd.DataFrame, stops: 
 def outcome_figure_data(run_name: str, task, outcome, n_trajectories: int) -> FallLineData:
     """The figure data of a line the run just finished (its :class:`~.run.LineOutcome`)."""
     s = outcome.summary
-    title = figure_title(run_name, outcome.line_id, outcome.source_id, s["n_runs"], s["fraction_fragmented"])
+    title = figure_title(run_name, outcome.line_id, outcome.source_id, s["n_runs"], s["fraction_fragmented"],
+                         s["fines_share"])
     return line_figure_data(title, task.profile, trajectory_sample(task, n_trajectories), outcome.stations,
                             outcome.stops, outcome.runout_points, barrier_marks(task))
 
@@ -172,7 +179,8 @@ def geopackage_figure_data(config, task, gpkg) -> FallLineData:
     gpkg = Path(gpkg)
     if not gpkg.is_file():
         raise InputDataError(f"{gpkg}: no such GeoPackage; run the pipeline first, or name its output with --gpkg")
-    prof = _line_rows(gpkg, "profiles", task.line_id, ["source_id", "n_runs", "fraction_fragmented", "config_hash"])
+    prof = _line_rows(gpkg, "profiles", task.line_id,
+                      ["source_id", "n_runs", "fraction_fragmented", "fines_share", "config_hash"])
     if prof.empty:
         raise InputDataError(f"{gpkg}: fall line id={task.line_id} has no row in layer 'profiles' "
                              f"(skipped or failed in that run?)")
@@ -181,7 +189,8 @@ def geopackage_figure_data(config, task, gpkg) -> FallLineData:
         raise InputDataError(f"{gpkg} was written by another config (hash {str(prof['config_hash'].iloc[0])[:12]}, "
                              f"this config {chash[:12]}): its rows are not this config's lines")
     p = prof.iloc[0]
-    title = figure_title(config.run.name, task.line_id, p["source_id"], p["n_runs"], p["fraction_fragmented"])
+    title = figure_title(config.run.name, task.line_id, p["source_id"], p["n_runs"], p["fraction_fragmented"],
+                         p["fines_share"])
     fields = ["chainage_m", "h_p95_m", "v_p95_mps", "e_p95_kj"]
     if task.barriers:
         fields += list(_UNPROTECTED.values())
