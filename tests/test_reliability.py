@@ -585,6 +585,32 @@ def test_cli_prints_each_disintegrating_line_once_after_the_summary(project, cap
     assert "rockfrag: wrote" in captured.out
 
 
+def test_disintegration_notes_of_lines_committed_before_an_interruption_survive_the_resume(project, monkeypatch):
+    project.set("run", n_runs=40).set("scenario", rock_mass="moderately_fractured", tensile_strength_mpa=0.5)
+    cfg, out = project.toml(), project.root / "out"
+
+    class Interrupted(Exception):
+        pass
+
+    def interrupted(*args, **kwargs):
+        raise Interrupted
+
+    with monkeypatch.context() as m:  # every line committed, then the run stops before the GeoPackage
+        m.setattr(pipeline, "_finish_run", interrupted)
+        with pytest.raises(Interrupted):
+            run_pipeline(cfg, out_path=out)
+
+    def must_not_run(arg):
+        raise AssertionError("a committed line was simulated again")
+
+    monkeypatch.setattr(pipeline, "line_job", must_not_run)
+    report = run_pipeline(cfg, out_path=out, resume=True)
+    assert report.resumed_lines == 2
+    assert [n.split(":")[0] for n in report.line_notes] == ["fall line 1", "fall line 2"]
+    assert all("ended as fines" in n for n in report.line_notes)
+    assert all(n in _meta(report.geopackage)["notes"] for n in report.line_notes)
+
+
 # =============================================================== 10. smaller
 
 

@@ -218,6 +218,8 @@ def run_pipeline(config, out_path=None, overwrite: bool = False, workers=None, s
             for line_id, share_runs, _, added in truncated:
                 # INFO: the report lists them, and the CLI prints each as a warning (once)
                 log.info("%s", truncation_warning(line_id, share_runs, added))
+            prepared.line_notes = _committed_line_notes(work, prepared.tasks)
+            prepared.notes.extend(prepared.line_notes)
             t = time.perf_counter()
             report = _finish_run(config, prepared, chash, sums, work, stream, out_dir, started, resumed, t0)
             timings["finish_s"] = time.perf_counter() - t
@@ -244,6 +246,12 @@ def _truncated_lines(work: Path, tasks) -> list[tuple]:
         if got:
             out.append((t.line_id, got["share_runs_left"], got["share_mass_left"], got["extended_m"]))
     return out
+
+
+def _committed_line_notes(work: Path, tasks) -> list[str]:
+    """``fall line <id>: <note>`` of every committed line, in line order (resumed lines too)."""
+    return [f"fall line {t.line_id!r}: {note}" for t in tasks
+            for note in ((read_header(line_file(work, t.index)) or {}).get("notes") or [])]
 
 
 def _describe_job(line_ids: dict, key) -> str:
@@ -433,11 +441,9 @@ class _LineRun:
             # The figure first: a committed line always has its figure.
             figure = figure_name(self.config.run.name, task.line_id)
             write_atomic(self.work / figure, lambda f, b=res.figure_png: f.write(b))
-        commit_line(self.work, task, blobs=res.layers, figure=figure, truncation=res.truncation)
-        for note in res.notes:
+        commit_line(self.work, task, blobs=res.layers, figure=figure, truncation=res.truncation, notes=res.notes)
+        for note in res.notes:  # the command prints them at the end (_committed_line_notes); -v as they come
             log.warning("fall line %r: %s", task.line_id, note, extra=LINE_NOTE)
-            self.prepared.notes.append(f"fall line {task.line_id!r}: {note}")
-            self.prepared.line_notes.append((index, self.prepared.notes[-1]))
         remove_chunks(self.work, index)
         self.stream.committed((index,))
         self.secs["commit_s"] += time.perf_counter() - t_commit
@@ -554,7 +560,7 @@ def _finish_run(config: PipelineConfig, prepared: PreparedRun, chash: str, sums:
     remove_old_work(gpkg, work)
     return PipelineReport(geopackage=gpkg, figures=paths, n_lines=n_lines, skipped=skipped, resumed_lines=resumed,
                           config_hash=chash, seconds=time.time() - t0, notes=prepared.notes, overview_map=overview,
-                          map_files=map_files, line_notes=[n for _, n in sorted(prepared.line_notes, key=lambda t: t[0])])
+                          map_files=map_files, line_notes=prepared.line_notes)
 
 
 def _write_overview(config: PipelineConfig, prepared: PreparedRun, gpkg: Path, folder: Path) -> Path:

@@ -86,17 +86,18 @@ def write_atomic(path: Path, write) -> None:
 
 
 def commit_line(work: Path, task: FallLineTask, blobs: list | None = None, figure: str | None = None,
-                skipped: str | None = None, truncation: dict | None = None) -> None:
+                skipped: str | None = None, truncation: dict | None = None, notes: list | None = None) -> None:
     """Commit one finished (or skipped) line: a header pickle, then each layer's rows pickled on its own.
 
     The header alone tells a resumed run what the file holds; the rows are the
     worker's pickles, written as they came, so the main process never
     unpickles and pickles them again on the way. ``truncation`` (pieces left
-    the line's lower end) is kept in the header, for the run's warnings.
+    the line's lower end) and ``notes`` (its FinesWarning / SaturationWarning
+    sentences) are kept in the header, for the run's warnings, resumed or not.
     """
     blobs = blobs or []
     header = {"format": WORK_FORMAT, "index": task.index, "line_id": task.line_id, "skipped": skipped,
-              "figure": figure, "sizes": [len(b) for b in blobs], "truncation": truncation}
+              "figure": figure, "sizes": [len(b) for b in blobs], "truncation": truncation, "notes": notes or []}
 
     def write(f):
         pickle.dump(header, f, protocol=pickle.HIGHEST_PROTOCOL)
