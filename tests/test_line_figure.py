@@ -132,3 +132,28 @@ def test_title_says_when_the_blocks_disintegrated():
     plain = figure_title("run", 4, 2, 1000, 1.0, 0.07)
     assert plain == "run - fall line 4 (source 2): 1000 runs, 100 % fragmented"
     assert figure_title("run", 4, 2, 1000, 1.0, 0.994) == plain + ", 99 % fines"
+
+
+def test_disintegrating_runs_are_drawn_whole_up_to_the_path_budget(monkeypatch):
+    from types import SimpleNamespace
+
+    from rockfrag_gis import Block, ModelOptions, Normal, Profile, Release, Substrate
+    from rockfrag_gis.pipeline.line_figure import MAX_FIGURE_PATHS, trajectory_sample
+
+    rock = Substrate(cor_n0=0.65, cor_t=0.85, friction_angle=8.0, youngs_modulus=50e9, roughness=Normal(0.15, 0.05))
+
+    def task(sigma_t_pa):
+        return SimpleNamespace(
+            profile=Profile([0.0, 300.0, 700.0, 900.0], [700.0, 400.0, 100.0, 90.0], rock),
+            block=Block(volume=1.0, rock_mass="moderately_fractured", tensile_strength=sigma_t_pa, youngs_modulus=50e9),
+            releases=(Release(x=1.0, height=1.0),), n_runs=1000, seed=5, options=ModelOptions(), barriers=())
+
+    weak = trajectory_sample(task(3e6), 30)  # ~2 000 pieces a run
+    assert 0 < len(weak) <= MAX_FIGURE_PATHS
+    strong = trajectory_sample(task(20e6), 30)  # unbroken: one path a run
+    assert len(strong) == 30
+    monkeypatch.setattr(line_figure, "MAX_FIGURE_PATHS", 10**9)
+    every = trajectory_sample(task(3e6), 30)
+    assert len(every) > 10 * len(weak)
+    # The drawn runs are the first ones, whole: their paths are the first paths of all 30 runs.
+    assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) for a, b in zip(weak, every))

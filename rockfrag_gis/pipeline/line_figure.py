@@ -5,7 +5,9 @@ A fall line's figure draws its layers' rows, plus a few trajectories:
 * the terrain profile of the line (the task's profile);
 * trajectories: the first ``outputs.trajectories_in_figure`` runs, re-run with
   their contact log (runs are keyed by (line seed, run index), so a re-run is
-  the same run: :mod:`.replay`);
+  the same run: :mod:`.replay`), as many of them as keep the paths drawn under
+  :data:`MAX_FIGURE_PATHS` (blocks that disintegrate leave thousands of pieces
+  a run; at least one run is drawn);
 * stops: the line's rows of the ``stop_points`` layer (the sample written);
 * runout ECDF by count and by mass of those stops, with the exact runout
   P50/P95/P99 of all runs (``runout_points``) as markers;
@@ -36,7 +38,7 @@ from ..errors import FinesWarning, InputDataError, OutputError, SaturationWarnin
 from ..model.results import FINES_NOTE_SHARE
 from .figures import FallLineData, FallLineRenderer
 
-__all__ = ["FIGURE_DPI", "figure_name", "figure_title", "trajectory_sample", "line_figure_data",
+__all__ = ["FIGURE_DPI", "MAX_FIGURE_PATHS", "figure_name", "figure_title", "trajectory_sample", "line_figure_data",
            "outcome_figure_data", "geopackage_figure_data", "renderer", "write_line_figure"]
 
 # 10 x 10 in at 100 dpi: 1000 x 1000 px, still legible, half the pixels of 150 dpi.
@@ -64,8 +66,15 @@ def figure_title(run_name: str, line_id, source_id, n_runs: int, fraction_fragme
     return title
 
 
+#: Paths a figure draws at most (whole runs, the first ones; at least one): more are a smear, and slow.
+MAX_FIGURE_PATHS = 3000
+
+
 def trajectory_sample(task, n_trajectories: int) -> list:
-    """Paths (x, z) of every piece of the first ``n_trajectories`` runs of a task, re-run with their contact log."""
+    """Paths (x, z) of every piece of the first ``n_trajectories`` runs of a task, re-run with their contact log.
+
+    Fewer runs when their pieces would pass :data:`MAX_FIGURE_PATHS` paths (at least one run).
+    """
     from ..model.montecarlo import simulate
     from ..model.results import trajectory_paths
 
@@ -78,7 +87,12 @@ def trajectory_sample(task, n_trajectories: int) -> list:
         sample = simulate(task.profile, task.block, list(task.releases), n, task.seed, options=task.options,
                           grid_step_m=max(length, 1.0), grid_x0_m=0.0, contact_log=True,
                           barriers=getattr(task, "barriers", ()))
-    return trajectory_paths(sample.contacts, task.options.gravity_mps2)
+    contacts = sample.contacts
+    pieces_so_far = np.cumsum(sample.run_table["pieces"].to_numpy())
+    runs = max(int(np.searchsorted(pieces_so_far, MAX_FIGURE_PATHS, side="right")), 1)
+    if runs < n:
+        contacts = contacts[contacts["run"].to_numpy() < runs]
+    return trajectory_paths(contacts, task.options.gravity_mps2)
 
 
 #: Envelope -> its column without the barriers (stations of lines with a barrier).
