@@ -9,9 +9,7 @@ and what is allowed.
 
 from __future__ import annotations
 
-import contextlib
 import difflib
-import warnings
 from typing import Sequence
 
 
@@ -68,15 +66,6 @@ class SaturationWarning(UserWarning):
 
 class FinesWarning(UserWarning):
     """Most of the released mass ended as fines: the blocks disintegrated, the few pieces left carry the statistics."""
-
-
-@contextlib.contextmanager
-def warnings_ignored(*categories):
-    """Ignore these warning categories inside the block (runs made for another purpose: the line's own job warns)."""
-    with warnings.catch_warnings():
-        for category in categories:
-            warnings.simplefilter("ignore", category)
-        yield
 
 
 def suggest(name: str, allowed: Sequence[str]) -> str:

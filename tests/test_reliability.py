@@ -543,6 +543,10 @@ def test_blocks_ground_to_fines_are_flagged():
     assert str(record[0].message).startswith(f"{100 * share:.0f} %")
     # In the pipeline the same sentence is a line's note (a warning and a run_metadata note).
     assert res.fines_notes() == [str(record[0].message)]
+    with warnings.catch_warnings():  # warn=False: said in the notes only
+        warnings.simplefilter("error", FinesWarning)
+        quiet = simulate(slope, block(3e6), Release(x=1.0, height=1.0), 50, seed=3, warn=False)
+    assert quiet.notes() == [(FinesWarning, str(record[0].message))]
     with warnings.catch_warnings():  # strong blocks on the same slope say nothing
         warnings.simplefilter("error", FinesWarning)
         assert simulate(slope, block(20e6), Release(x=1.0, height=1.0), 50, seed=3).fines_notes() == []

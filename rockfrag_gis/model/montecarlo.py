@@ -17,8 +17,7 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 
-from ..errors import (FinesWarning, ParameterError, ResourceError, SaturationWarning, SimulationError,
-                      warnings_ignored)
+from ..errors import FinesWarning, ParameterError, ResourceError, SimulationError
 from .barriers import BarrierStats, can_alter_paths, pack_barriers
 from .params import Block, ModelOptions, Profile, Release
 from ..physics import engine, layout, tables
@@ -219,7 +218,7 @@ def simulate(profile: Profile, block: Block, release, n: int, seed: int, *, opti
              grid_step_m: float | None = None, grid_x0_m: float | None = None, percentiles=(50, 95, 99),
              contact_log: bool = False, chunk_runs: int = DEFAULT_CHUNK_RUNS, run_offset: int = 0,
              progress: Callable[[int], None] | None = None, barriers=(), unprotected: bool = False,
-             piece_streams: bool | None = None, keep_histograms: bool = True) -> SimulationResult:
+             piece_streams: bool | None = None, keep_histograms: bool = True, warn: bool = True) -> SimulationResult:
     """Run a RockFRAG Monte Carlo simulation on one profile.
 
     Parameters
@@ -271,6 +270,10 @@ def simulate(profile: Profile, block: Block, release, n: int, seed: int, *, opti
         percentile can be read later. False drops them once the ``percentiles``
         (and P95) are computed (:meth:`SimulationResult.compact`), for scripts
         that hold many results; the numbers are the same.
+    warn : bool
+        Warn what :meth:`SimulationResult.notes` says (``SaturationWarning``,
+        ``FinesWarning``; default True). False for runs made for another purpose
+        (a memory pilot, a figure's sample), whose line warns by itself.
 
     Returns
     -------
@@ -300,11 +303,16 @@ def simulate(profile: Profile, block: Block, release, n: int, seed: int, *, opti
             f"n = {n} runs do not fit in memory: every piece of every run is kept (56 bytes each"
             f"{', and the contact log' if contact_log else ''}); use fewer runs, or the pipeline, "
             f"which reduces each fall line as it goes") from None
-    for note in result.along.saturation():
-        warnings.warn(note, SaturationWarning, stacklevel=2)
-    for note in result.fines_notes():
-        warnings.warn(note, FinesWarning, stacklevel=2)
+    if warn:
+        _warn(result)
     return result if keep_histograms else result.compact()
+
+
+def _warn(result: SimulationResult, skip: tuple = ()) -> None:
+    """Warn each of the result's notes (but those of the categories ``skip``) at the caller's caller."""
+    for category, note in result.notes():
+        if category not in skip:
+            warnings.warn(note, category, stacklevel=3)
 
 
 _GRID_ALWAYS_FITS_B = 64 * 2**20  # 800 collectors: histograms any machine that runs Python holds
@@ -334,6 +342,7 @@ def replay(profile: Profile, block: Block, release, seed: int, run_index: int, *
     pieces and stops are identical.
     """
     run_index = _check_int("run_index", run_index, 0)
-    with warnings_ignored(FinesWarning):  # one run's fines are in its stops; the line's runs warn
-        return simulate(profile, block, release, 1, seed, options=options, contact_log=True, run_offset=run_index,
-                        barriers=barriers, piece_streams=piece_streams)
+    res = simulate(profile, block, release, 1, seed, options=options, contact_log=True, run_offset=run_index,
+                   barriers=barriers, piece_streams=piece_streams, warn=False)
+    _warn(res, skip=(FinesWarning,))  # one run's fines are in its stops; the line's runs warn
+    return res

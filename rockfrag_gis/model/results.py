@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..errors import FinesWarning, SaturationWarning
 from .params import ROCK_MASSES
 from ..physics import engine as E
 from ..physics.layout import REASON_FINES, REASON_FRAGMENTED, REASON_LEFT, REASON_MAX_IMPACTS, REASONS
@@ -168,6 +169,16 @@ class SimulationResult:
     @property
     def n_runs(self) -> int:
         return len(self.run_table)
+
+    def notes(self) -> list[tuple[type[Warning], str]]:
+        """What an engineer must be told about this result: (warning category, sentence) pairs.
+
+        The statistics pinned at a histogram's top (``SaturationWarning``) and blocks
+        ground to fines (``FinesWarning``). :func:`~rockfrag_gis.simulate` warns them;
+        the pipeline writes them as each fall line's notes.
+        """
+        return ([(SaturationWarning, n) for n in self.along.saturation()]
+                + [(FinesWarning, n) for n in self.fines_notes()])
 
     def fines_notes(self, max_share: float = FINES_NOTE_SHARE) -> list[str]:
         """One sentence when more than ``max_share`` of the released mass ended as fines, else nothing.

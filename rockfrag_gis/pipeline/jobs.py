@@ -204,7 +204,7 @@ def finish_line(ctx: LineContext, task: FallLineTask, prof, prob, acc, pieces: l
     s = outcome.summary
     trunc = ({k: s[k] for k in ("share_runs_left", "share_mass_left", "extended_m")} if s["truncated"] else None)
     return LineDone(index=task.index, line_id=task.line_id, n_runs=task.n_runs, layers=blobs, figure_png=png,
-                    truncation=trunc, notes=result.along.saturation() + result.fines_notes())
+                    truncation=trunc, notes=[note for _, note in result.notes()])
 
 
 def reduce_line(task: FallLineTask, chunks: list[ChunkOutput]) -> SimulationResult:

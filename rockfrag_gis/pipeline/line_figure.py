@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import FinesWarning, InputDataError, OutputError, SaturationWarning, warnings_ignored
+from ..errors import InputDataError, OutputError
 from ..model.results import FINES_NOTE_SHARE
 from .figures import FallLineData, FallLineRenderer
 
@@ -83,10 +83,9 @@ def trajectory_sample(task, n_trajectories: int) -> list:
         return []
     # One collector is enough: the collectors record, they change no trajectory.
     length = float(task.profile.x[-1] - task.profile.x[0])
-    with warnings_ignored(FinesWarning, SaturationWarning):  # the line's own runs warn, by line id
-        sample = simulate(task.profile, task.block, list(task.releases), n, task.seed, options=task.options,
-                          grid_step_m=max(length, 1.0), grid_x0_m=0.0, contact_log=True,
-                          barriers=getattr(task, "barriers", ()))
+    sample = simulate(task.profile, task.block, list(task.releases), n, task.seed, options=task.options,
+                      grid_step_m=max(length, 1.0), grid_x0_m=0.0, contact_log=True,
+                      barriers=getattr(task, "barriers", ()), warn=False)  # the line's own runs warn, by line id
     contacts = sample.contacts
     pieces_so_far = np.cumsum(sample.run_table["pieces"].to_numpy())
     runs = max(int(np.searchsorted(pieces_so_far, MAX_FIGURE_PATHS, side="right")), 1)

@@ -25,7 +25,7 @@ import math
 import time
 from dataclasses import dataclass
 
-from ..errors import FinesWarning, ResourceError, SaturationWarning, warnings_ignored
+from ..errors import ResourceError
 from ..model.stats import accumulator_bytes
 
 __all__ = ["Estimate", "pilot_task", "pilot_job", "estimate", "check_resources", "check_run", "available_bytes"]
@@ -113,16 +113,15 @@ def pilot_job(task) -> tuple[float, float]:
     length = max(float(task.profile.x[-1] - task.profile.x[0]), 1.0)
     # On the line's own grid when it is small (the collectors cost as much time as the physics), else on one.
     small = accumulator_bytes(int(length / task.grid_step_m) + 1) <= PILOT_GRID_MAX_B
-    args = dict(options=task.options, grid_step_m=task.grid_step_m if small else length)
-    # What the pilot's runs would warn about, the line's own job says (once, by line id).
-    with warnings_ignored(FinesWarning, SaturationWarning):
-        try:
-            # One run first, untimed: it loads the compiled kernel.
-            simulate(task.profile, task.block, list(task.releases), 1, task.seed, **args)
-            t = time.perf_counter()
-            res = simulate(task.profile, task.block, list(task.releases), n, task.seed, chunk_runs=n, **args)
-        except Exception:  # reported by the line's own job
-            return 1.0, float("nan")
+    # warn=False: what the pilot's runs would warn about, the line's own job says (once, by line id).
+    args = dict(options=task.options, grid_step_m=task.grid_step_m if small else length, warn=False)
+    try:
+        # One run first, untimed: it loads the compiled kernel.
+        simulate(task.profile, task.block, list(task.releases), 1, task.seed, **args)
+        t = time.perf_counter()
+        res = simulate(task.profile, task.block, list(task.releases), n, task.seed, chunk_runs=n, **args)
+    except Exception:  # reported by the line's own job
+        return 1.0, float("nan")
     return len(res.pieces) / n, (time.perf_counter() - t) / n
 
 
