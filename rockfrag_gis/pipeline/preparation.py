@@ -67,7 +67,6 @@ class PreparedRun:
     notes: list
     inputs: dict  # role -> path
     extender: Any = None  # LineExtender when run.on_truncated = "extend"
-    line_notes: list = field(default_factory=list)  # "fall line <id>: ..." of the committed lines, in line order
 
 
 def checksum(path: Path) -> str:

@@ -212,14 +212,13 @@ def run_pipeline(config, out_path=None, overwrite: bool = False, workers=None, s
                 failed_at_run = _simulate(ex, config, prepared, chash, work, done, stream, progress, timings)
                 timings["simulate_s"] = time.perf_counter() - t
                 backend = ex.name
-            truncated = _truncated_lines(work, prepared.tasks)
+            truncated, line_notes = _committed_warnings(work, prepared.tasks)
             if truncated and config.run.on_truncated == "fail":
                 raise TruncatedProfileError([t[:3] for t in truncated])
             for line_id, share_runs, _, added in truncated:
                 # INFO: the report lists them, and the CLI prints each as a warning (once)
                 log.info("%s", truncation_warning(line_id, share_runs, added))
-            prepared.line_notes = _committed_line_notes(work, prepared.tasks)
-            prepared.notes.extend(prepared.line_notes)
+            prepared.notes.extend(line_notes)  # into run_metadata
             t = time.perf_counter()
             report = _finish_run(config, prepared, chash, sums, work, stream, out_dir, started, resumed, t0)
             timings["finish_s"] = time.perf_counter() - t
@@ -228,30 +227,27 @@ def run_pipeline(config, out_path=None, overwrite: bool = False, workers=None, s
                 stream.abort()  # the partial GeoPackage goes; the committed lines stay for --resume
             raise
     timings["write_s"] = stream.seconds
-    report.backend, report.timings, report.truncated = backend, timings, truncated
+    report.backend, report.timings, report.truncated, report.line_notes = backend, timings, truncated, line_notes
     if failed_at_run:
         log.info("%d fall line(s) failed during the simulation and were skipped", failed_at_run)
     return report
 
 
-def _truncated_lines(work: Path, tasks) -> list[tuple]:
-    """(line id, share of runs, share of mass, extended_m) of every committed line whose pieces left its lower end.
+def _committed_warnings(work: Path, tasks) -> tuple[list[tuple], list[str]]:
+    """What the committed lines' headers say, in line order, each header read once.
 
-    Read from the work folder, so lines resumed from an earlier run count too.
+    ``truncated``: (line id, share of runs, share of mass, extended_m) of every line whose
+    pieces left its lower end; ``notes``: ``fall line <id>: <note>`` (FinesWarning,
+    SaturationWarning). Read from the work folder, so lines resumed from an earlier run count too.
     """
-    out = []
+    truncated, notes = [], []
     for t in tasks:
-        header = read_header(line_file(work, t.index))
-        got = (header or {}).get("truncation")
+        header = read_header(line_file(work, t.index)) or {}
+        got = header.get("truncation")
         if got:
-            out.append((t.line_id, got["share_runs_left"], got["share_mass_left"], got["extended_m"]))
-    return out
-
-
-def _committed_line_notes(work: Path, tasks) -> list[str]:
-    """``fall line <id>: <note>`` of every committed line, in line order (resumed lines too)."""
-    return [f"fall line {t.line_id!r}: {note}" for t in tasks
-            for note in ((read_header(line_file(work, t.index)) or {}).get("notes") or [])]
+            truncated.append((t.line_id, got["share_runs_left"], got["share_mass_left"], got["extended_m"]))
+        notes += [f"fall line {t.line_id!r}: {note}" for note in header.get("notes") or []]
+    return truncated, notes
 
 
 def _describe_job(line_ids: dict, key) -> str:
@@ -442,7 +438,7 @@ class _LineRun:
             figure = figure_name(self.config.run.name, task.line_id)
             write_atomic(self.work / figure, lambda f, b=res.figure_png: f.write(b))
         commit_line(self.work, task, blobs=res.layers, figure=figure, truncation=res.truncation, notes=res.notes)
-        for note in res.notes:  # the command prints them at the end (_committed_line_notes); -v as they come
+        for note in res.notes:  # the command prints them at the end (_committed_warnings); -v as they come
             log.warning("fall line %r: %s", task.line_id, note, extra=LINE_NOTE)
         remove_chunks(self.work, index)
         self.stream.committed((index,))
@@ -560,7 +556,7 @@ def _finish_run(config: PipelineConfig, prepared: PreparedRun, chash: str, sums:
     remove_old_work(gpkg, work)
     return PipelineReport(geopackage=gpkg, figures=paths, n_lines=n_lines, skipped=skipped, resumed_lines=resumed,
                           config_hash=chash, seconds=time.time() - t0, notes=prepared.notes, overview_map=overview,
-                          map_files=map_files, line_notes=prepared.line_notes)
+                          map_files=map_files)
 
 
 def _write_overview(config: PipelineConfig, prepared: PreparedRun, gpkg: Path, folder: Path) -> Path:
