@@ -63,12 +63,11 @@ def ecdf_quantile(xs: np.ndarray, F: np.ndarray, q: float) -> float:
 
 def percentile(values, q) -> float:
     """Percentile ``q`` (0-100) by count (numpy's linear definition); NaN if empty."""
-    v = np.asarray(values, dtype=np.float64)
-    return float(np.percentile(v, q)) if v.size else float("nan")
+    return percentiles(values, (q,))[0]
 
 
 def percentiles(values, qs) -> list[float]:
-    """:func:`percentile` at each of ``qs``, from one partition of ``values`` (the same numbers)."""
+    """Percentiles ``qs`` (0-100) by count (numpy's linear definition), from one partition; NaN if empty."""
     v = np.asarray(values, dtype=np.float64)
     if not v.size:
         return [float("nan")] * len(qs)
