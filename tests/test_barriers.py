@@ -12,6 +12,7 @@ import pytest
 
 import rockfrag_gis as rf
 from rockfrag_gis.model.barriers import Barrier, BarrierStats, DesignFactors, design_check
+from test_montecarlo import assert_same  # every piece and accumulator, bit for bit
 
 WALL = rf.Substrate(cor_n0=rf.Normal(0.6, 0.05), cor_t=rf.Normal(0.85, 0.05), friction_angle=rf.Normal(30, 3))
 TALUS = rf.Substrate(cor_n0=rf.Normal(0.45, 0.05), cor_t=rf.Normal(0.8, 0.05), friction_angle=rf.Normal(35, 3))
@@ -30,16 +31,6 @@ def _run(barriers=(), seed=5, n=N, **kw):
     return rf.simulate(SLOPE, BLOCK, RELEASE, n, seed=seed, barriers=barriers, **kw)
 
 
-def _same(a, b):
-    """Every piece and every along-profile accumulator identical, bit for bit."""
-    assert a.pieces.equals(b.pieces)
-    assert a.run_table.equals(b.run_table)
-    for name in ("hist_h", "hist_v2", "hist_e", "hist_m", "pass_count", "frag_pass", "reach_diff", "pass_mass_q",
-                 "max_h", "max_v2", "max_e"):
-        assert np.array_equal(getattr(a.along._acc, name), getattr(b.along._acc, name)), name
-    assert a.summary == b.summary
-
-
 @pytest.fixture(scope="module")
 def bare():
     return _run()
@@ -50,7 +41,7 @@ def test_counter_and_zero_height_change_nothing(bare):
     xs = (X_B, 62.0, 80.0, 200.5)
     counters = [Barrier(x=x, height_m=math.inf, kind="counter", barrier_id=i) for i, x in enumerate(xs)]
     res = _run(counters)
-    _same(bare, res)
+    assert_same(bare, res)
     st = res.barriers
     assert np.all(st.arrivals > 0) and np.all(st.caught == 0)
     assert np.all(st.through == st.arrivals)  # an infinite counter: everything passes below it
@@ -59,7 +50,7 @@ def test_counter_and_zero_height_change_nothing(bare):
     zero = [Barrier(x=x, height_m=0.0, capacity_kj=1.0, barrier_id=i) for i, x in enumerate(xs)]
     zero.append(Barrier(x=150.0, height_m=0.0, kind="dam"))
     res = _run(zero)
-    _same(bare, res)
+    assert_same(bare, res)
     assert np.all(res.barriers.over == res.barriers.arrivals)
 
 
