@@ -82,7 +82,6 @@ class LineOutcome:
     stations: pd.DataFrame
     stops: pd.DataFrame
     runout_points: pd.DataFrame
-    figure: dict = field(default_factory=dict)
     barrier_checks: pd.DataFrame | None = None  # None: the run has no barriers layer
 
 
@@ -205,15 +204,6 @@ def finish_line(ctx: LineContext, task: FallLineTask, prof, prob, acc, pieces: l
     trunc = ({k: s[k] for k in ("share_runs_left", "share_mass_left", "extended_m")} if s["truncated"] else None)
     return LineDone(index=task.index, line_id=task.line_id, n_runs=task.n_runs, layers=blobs, figure_png=png,
                     truncation=trunc, notes=[note for _, note in result.notes()])
-
-
-def reduce_line(task: FallLineTask, chunks: list[ChunkOutput]) -> SimulationResult:
-    """Merge a fall line's chunks, given in run order, into one result (consumes the chunks' pieces)."""
-    prob = _problem(task)
-    acc = AlongProfileAccumulator(prob.grid)
-    for c in chunks:
-        acc.merge(c.acc)
-    return assemble(prob, acc, [c.pieces for c in chunks], [c.run_table for c in chunks], None, task.percentiles)
 
 
 def _station_indices(n_collectors: int, grid_step_m: float, spacing_m: float) -> np.ndarray:

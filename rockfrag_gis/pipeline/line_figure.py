@@ -34,9 +34,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import InputDataError, OutputError
+from ..errors import InputDataError
 from ..model.results import FINES_NOTE_SHARE
 from .figures import FallLineData, FallLineRenderer
+from .io.files import make_output_dir
 
 __all__ = ["FIGURE_DPI", "MAX_FIGURE_PATHS", "figure_name", "figure_title", "trajectory_sample", "line_figure_data",
            "outcome_figure_data", "geopackage_figure_data", "renderer", "write_line_figure"]
@@ -256,8 +257,5 @@ def write_line_figure(config, line_id, out_png=None, gpkg=None) -> Path:
     data = geopackage_figure_data(config, task, gpkg_path)
     out = Path(out_png) if out_png is not None else out_dir / "figures" / figure_name(config.run.name, task.line_id)
     if out_png is None:
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise OutputError(f"cannot create the figures folder {out.parent}: {e.strerror or e}") from e
+        make_output_dir(out.parent, "figures folder")
     return renderer().save(data, out)

@@ -24,9 +24,6 @@ import numpy as np
 #: Danger levels, lowest first; a station's ``danger_code`` is the index.
 LEVELS: tuple[str, ...] = ("none", "residual", "low", "medium", "high")
 LEVEL_CODE = {name: i for i, name in enumerate(LEVELS)}
-#: What each level is called on a Swiss hazard map (PLANAT, "Handhabung der Gefahrenkarte").
-LEVEL_COLOUR_NAMES = {"high": "red", "medium": "blue", "low": "yellow", "residual": "yellow-white hatched",
-                      "none": "white"}
 NO_LEVEL = -1  # a station of a source without a release frequency
 
 
@@ -217,11 +214,11 @@ def level_runs(danger_code) -> list[tuple[int, int, int]]:
     return [(int(a), int(b), int(c[a])) for a, b in zip(starts, ends)]
 
 
-def level_extent(danger_code, chainage_m, level: int, end_m: float | None = None) -> tuple[float, float] | None:
+def level_extent(danger_code, chainage_m, level: int) -> tuple[float, float] | None:
     """From the first station at or above ``level`` to the end of the last one's stretch [m]; None if there is none.
 
-    A station's stretch runs to the next station (``end_m`` after the last:
-    default its own chainage), as the segments of the line layers do.
+    A station's stretch runs to the next station (the last one's ends at its own
+    chainage), as the segments of the line layers do.
     """
     c = np.asarray(danger_code)
     ch = np.asarray(chainage_m, dtype=float)
@@ -229,7 +226,7 @@ def level_extent(danger_code, chainage_m, level: int, end_m: float | None = None
     if hit.size == 0:
         return None
     last = hit[-1]
-    stop = ch[last + 1] if last + 1 < ch.size else (ch[last] if end_m is None else float(end_m))
+    stop = ch[last + 1] if last + 1 < ch.size else ch[last]
     return float(ch[hit[0]]), float(stop)
 
 
