@@ -18,9 +18,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..errors import ParameterError, suggest
+from ..errors import ParameterError
 from ..physics import collectors as C
 from ..physics import layout as L
+from .params import _check_choice
 from .stats import _qname
 
 #: Barrier kinds. A dam and a wall stop whatever hits them below their crest (infinite capacity);
@@ -60,9 +61,7 @@ class Barrier:
 
     def __post_init__(self):
         who = f"barrier {self.barrier_id!r}" if self.barrier_id is not None else "barrier"
-        if self.kind not in BARRIER_KINDS:
-            raise ParameterError(f"{who}: kind = {self.kind!r} is not one of {', '.join(BARRIER_KINDS)}"
-                                 f"{suggest(self.kind, BARRIER_KINDS)}")
+        _check_choice(f"{who}: kind", self.kind, BARRIER_KINDS)
         if not (isinstance(self.x, (int, float, np.floating, np.integer)) and math.isfinite(self.x)):
             raise ParameterError(f"{who}: x = {self.x!r} must be a finite chainage [m]")
         h = self.height_m

@@ -270,7 +270,7 @@ class AlongProfileStats:
         hist, edges = self.histogram(quantity)
         if quantity == "speed_mps":
             threshold = float(threshold) ** 2 if threshold > 0 else threshold
-        total = hist.sum(axis=1)
+        total = self.passing_count  # every passing piece is in each histogram once (tests/test_lean_results.py)
         above = C.histogram_exceedance(hist, edges, float(threshold))
         with np.errstate(invalid="ignore", divide="ignore"):
             frac = np.where(total > 0, above / np.maximum(total, 1), 0.0)

@@ -33,13 +33,13 @@ import numpy as np
 
 from . import barriers, rng
 from .collectors import (E_EMIN, E_OCT, H_EMIN, H_OCT, M_EMIN, M_OCT, V2_EMIN, V2_OCT, bin_index)
-from .fragmentation import frag_check, fragment_impact
+from .fragmentation import equivalent_diameter, frag_check, fragment_impact
 from .layout import (B_MTH, B_ROCK, B_SHAPE, B_VTH, O_FRAG, O_G, O_KCOR, O_MAX_IMPACTS, O_P, O_Q, O_S1,
                      O_S2, O_USE_EQ1, O_VGRAZE, O_VSLIDE, R_H, R_VX, R_VX_SD, R_VZ, R_VZ_SD, R_X,
                      REASON_BARRIER, REASON_FINES, REASON_FRAGMENTED, REASON_LEFT, REASON_MAX_IMPACTS,
                      REASON_REST, S_CN0, BR_X, BR_ZG, O_ROUGH, S_RG, S_RG_SD)
-from .roughness import (asperity_rate, bound_rebound, climb_speed, draw_clock, equivalent_diameter,
-                        from_face, sample_height, tilt, to_face)
+from .roughness import (asperity_rate, bound_rebound, climb_speed, draw_clock, from_face, sample_height, tilt,
+                        to_face)
 from .sampling import sample_block, sample_elastic, sample_restitution, sample_tan_phi
 
 # Piece table columns (float64[n, PC_SIZE]).

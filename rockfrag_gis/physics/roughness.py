@@ -35,12 +35,6 @@ INF = float("inf")
 
 
 @nb.njit(cache=True, inline="always")
-def equivalent_diameter(vol):
-    """d_eq = (6 V / pi)^(1/3) [m]."""
-    return (6.0 * vol / math.pi) ** (1.0 / 3.0)
-
-
-@nb.njit(cache=True, inline="always")
 def max_tilt(h, r_eq):
     """Largest tilt angle [rad] of the contact face: min(atan(h / r), DELTA_MAX)."""
     if h <= 0.0:
